@@ -1,0 +1,84 @@
+"""Physical constants, model names and file paths (no logic, no JAX).
+
+Numbers come from ``SPEC.md`` (Crazyflie 2.x as in gym-pybullet-drones' ``cf2x``,
+Clearpath Husky A200, and the paper's task definitions).
+"""
+
+import math
+import pathlib
+
+# --- Files -------------------------------------------------------------------------------
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+MODELS_DIR = ROOT / "models"
+SCENE_XML = MODELS_DIR / "scene.xml"
+DRONE_XML = MODELS_DIR / "quadrotor.xml"
+UGV_XML = MODELS_DIR / "husky.xml"
+
+# --- Names in the MJCF (ids are always looked up by these) -------------------------------
+DRONE_BODY = "drone"
+DRONE_JOINT = "drone_root"
+ROTOR_ACTUATORS = ("rotor0", "rotor1", "rotor2", "rotor3")
+UGV_BODY = "husky"
+UGV_JOINT = "husky_root"
+WHEEL_JOINTS = ("wheel_fl", "wheel_rl", "wheel_fr", "wheel_rr")  # left, left, right, right
+WHEEL_ACTUATORS = ("drive_fl", "drive_rl", "drive_fr", "drive_rr")
+LEFT_WHEELS = (0, 1)  # positions in WHEEL_ACTUATORS
+RIGHT_WHEELS = (2, 3)
+FLOOR_GEOM = "floor"
+CHASSIS_GEOM = "chassis"
+OUTER_AREA_GEOM = "outer_area"
+INNER_AREA_GEOM = "inner_area"
+LANDING_SITE = "landing_target"
+# Contact sensors ("found" counts) whose sum tells what the drone touches.
+TOUCH_SENSORS = {
+    "inner": ("touch_inner",),
+    "outer": ("touch_outer",),
+    "chassis": ("touch_chassis",),
+    "floor": ("touch_floor0", "touch_floor1", "touch_floor2", "touch_floor3"),
+}
+TRACKING_CAMERA = "follow"
+
+# --- Environment -------------------------------------------------------------------------
+GRAVITY = 9.8  # m/s^2, as in gym-pybullet-drones
+
+# --- Crazyflie 2.x ("cf2x") ----------------------------------------------------------------
+CF_MASS = 0.027  # kg
+CF_ARM = 0.0397  # m
+CF_ROTOR_XY = 0.028  # m, rotors at (+-0.028, +-0.028) in an X layout
+CF_INERTIA = (1.4e-5, 1.4e-5, 2.17e-5)  # kg m^2
+CF_KF = 3.16e-10  # N / RPM^2
+CF_KM = 7.94e-12  # N m / RPM^2
+CF_THRUST2WEIGHT = 2.25
+CF_HOVER_RPM = math.sqrt(GRAVITY * CF_MASS / (4.0 * CF_KF))  # ~14 468
+CF_MAX_RPM = math.sqrt(CF_THRUST2WEIGHT * GRAVITY * CF_MASS / (4.0 * CF_KF))  # ~21 703
+CF_MAX_ROTOR_THRUST = CF_KF * CF_MAX_RPM**2  # N, ~0.149
+# Rotor order and yaw sign (+1 spins so that its drag torque is +z): rotor i sits at
+# ROTOR_POSITIONS[i]; the gym-pybullet-drones cf2x convention.
+ROTOR_POSITIONS = (
+    (CF_ROTOR_XY, -CF_ROTOR_XY),
+    (-CF_ROTOR_XY, -CF_ROTOR_XY),
+    (-CF_ROTOR_XY, CF_ROTOR_XY),
+    (CF_ROTOR_XY, CF_ROTOR_XY),
+)
+ROTOR_YAW_SIGNS = (-1.0, 1.0, -1.0, 1.0)
+
+# --- Clearpath Husky A200 ------------------------------------------------------------------
+HUSKY_MASS = 50.0  # kg, chassis + four wheels
+HUSKY_WHEEL_MASS = 2.64  # kg each (URDF)
+HUSKY_CHASSIS_MASS = HUSKY_MASS - 4 * HUSKY_WHEEL_MASS  # 39.44 kg
+HUSKY_FOOTPRINT = (0.990, 0.670, 0.390)  # m, length x width x height
+HUSKY_WHEEL_RADIUS = 0.1651  # m
+HUSKY_WHEEL_WIDTH = 0.1143  # m
+HUSKY_WHEELBASE = 0.512  # m
+HUSKY_TRACK = 0.555  # m (effective)
+HUSKY_MAX_SPEED = 1.0  # m/s
+
+# Landing areas on the top plate (the paper gives no size; our choice).
+OUTER_AREA_SIZE = (0.6, 0.6)  # m
+INNER_AREA_SIZE = (0.3, 0.3)  # m
+
+# --- Tasks (paper Sec. V) --------------------------------------------------------------------
+TASK_SPEEDS = (0.1, 0.2, 0.3)  # m/s
+TASK_TURN_RATES = (-math.pi / 4, 0.0, math.pi / 4)  # rad/s
+TRAINING_TASKS = tuple((v, w) for v in TASK_SPEEDS for w in TASK_TURN_RATES)
+UNSEEN_TASK = (0.25, 0.5)

@@ -1,0 +1,63 @@
+"""Loading the MJCF scene and looking up every id by name."""
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from mjx_landing import constants as C
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneIds:
+    """Static indices into the model's arrays, all looked up by name."""
+
+    drone_qpos: int  # first qpos of the drone's free joint (3 position + 4 quaternion)
+    drone_qvel: int  # first qvel of the drone's free joint (3 linear world + 3 angular body)
+    ugv_qpos: int  # first qpos of the UGV chassis' free joint
+    ugv_qvel: int  # first qvel of the UGV chassis' free joint
+    rotor_actuators: tuple[int, ...]  # (4,) actuator ids, rotor order of constants
+    wheel_actuators: tuple[int, ...]  # (4,) actuator ids: fl, rl, fr, rr
+    touch_sensors: dict[str, tuple[int, ...]]  # category -> sensordata addresses
+    target_in_ugv: tuple[float, float, float]  # landing-target site in the chassis frame, m
+
+
+def load_model(physics_dt: float | None = None) -> mujoco.MjModel:
+    """Loads ``models/scene.xml``; ``physics_dt`` overrides its integration timestep."""
+    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    if physics_dt is not None:
+        model.opt.timestep = physics_dt
+    return model
+
+
+def _joint_addresses(model: mujoco.MjModel, name: str) -> tuple[int, int]:
+    joint = model.joint(name)
+    return int(joint.qposadr[0]), int(joint.dofadr[0])
+
+
+def scene_ids(model: mujoco.MjModel) -> SceneIds:
+    """Looks up the indices the controller and the environment need."""
+    drone_qpos, drone_qvel = _joint_addresses(model, C.DRONE_JOINT)
+    ugv_qpos, ugv_qvel = _joint_addresses(model, C.UGV_JOINT)
+    touch = {
+        category: tuple(int(model.sensor(name).adr[0]) for name in names)
+        for category, names in C.TOUCH_SENSORS.items()
+    }
+    site = model.site(C.LANDING_SITE)
+    if model.body(int(site.bodyid[0])).name != C.UGV_BODY:
+        raise ValueError(f"site {C.LANDING_SITE!r} must belong to body {C.UGV_BODY!r}")
+    return SceneIds(
+        drone_qpos=drone_qpos,
+        drone_qvel=drone_qvel,
+        ugv_qpos=ugv_qpos,
+        ugv_qvel=ugv_qvel,
+        rotor_actuators=tuple(model.actuator(n).id for n in C.ROTOR_ACTUATORS),
+        wheel_actuators=tuple(model.actuator(n).id for n in C.WHEEL_ACTUATORS),
+        touch_sensors=touch,
+        target_in_ugv=tuple(float(x) for x in np.asarray(site.pos)),
+    )
+
+
+def ugv_rest_height(model: mujoco.MjModel) -> float:
+    """Height of the chassis frame (axle height) when the wheels rest on the floor."""
+    return float(model.body(C.UGV_BODY).pos[2])

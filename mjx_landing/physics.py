@@ -1,0 +1,148 @@
+"""One 0.02 s control interval of the scene: cascade PID + skid-steer drive + MJX substeps.
+
+Pure functions over ``mjx.Data``; the substeps run inside ``lax.scan``. Every getter reads
+``qpos``/``qvel`` directly, so it is exact right after a step (``mjx.step`` leaves the
+kinematic fields one substep behind).
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from brax import math as bmath
+from flax import struct
+from mujoco import mjx
+
+from mjx_landing import drive, models, pid
+
+TOUCH_CATEGORIES = ("inner", "outer", "chassis", "floor")
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """The batched-physics bundle: MJX model, ids, controller gains and timing."""
+
+    model: mjx.Model
+    ids: models.SceneIds
+    pid_gains: pid.PIDGains
+    drive_gains: drive.DriveGains
+    control_dt: float  # s, controller interval
+    n_substeps: int  # physics steps per control interval
+
+
+@struct.dataclass
+class ControllerState:
+    pid: pid.PIDState
+    drive: drive.DriveState
+
+
+def make_physics(
+    control_dt: float = 0.02,
+    physics_dt: float = 0.01,
+    pid_gains: pid.PIDGains = pid.PIDGains(),
+    drive_gains: drive.DriveGains = drive.DriveGains(),
+    mj_model: mujoco.MjModel | None = None,
+) -> Physics:
+    """Loads the scene with ``physics_dt`` and bundles it for ``control_step``."""
+    n_substeps = round(control_dt / physics_dt)
+    if n_substeps < 1 or abs(n_substeps * physics_dt - control_dt) > 1e-9:
+        raise ValueError(
+            f"physics_dt={physics_dt} must divide control_dt={control_dt} into whole substeps"
+        )
+    mj_model = mj_model if mj_model is not None else models.load_model(physics_dt)
+    mj_model.opt.timestep = physics_dt
+    return Physics(
+        model=mjx.put_model(mj_model),
+        ids=models.scene_ids(mj_model),
+        pid_gains=pid_gains,
+        drive_gains=drive_gains,
+        control_dt=control_dt,
+        n_substeps=n_substeps,
+    )
+
+
+def init_controller() -> ControllerState:
+    return ControllerState(pid=pid.init_state(), drive=drive.init_state())
+
+
+# --- State getters ---------------------------------------------------------------------------
+def drone_pose(physics, data):
+    """Drone position (3,) m, quaternion (4,), world velocity (3,) m/s, body rates (3,) rad/s."""
+    q, v = physics.ids.drone_qpos, physics.ids.drone_qvel
+    return data.qpos[q : q + 3], data.qpos[q + 3 : q + 7], data.qvel[v : v + 3], data.qvel[v + 3 : v + 6]
+
+
+def ugv_pose(physics, data):
+    """UGV chassis position (3,), quaternion (4,), world velocity (3,), body rates (3,)."""
+    q, v = physics.ids.ugv_qpos, physics.ids.ugv_qvel
+    return data.qpos[q : q + 3], data.qpos[q + 3 : q + 7], data.qvel[v : v + 3], data.qvel[v + 3 : v + 6]
+
+
+def ugv_motion(physics, data):
+    """Measured forward speed (m/s, along the chassis x axis) and yaw rate (rad/s): (2,)."""
+    _, quat, vel, rates = ugv_pose(physics, data)
+    rotation = bmath.quat_to_3x3(quat)
+    return jnp.stack([rotation[:, 0] @ vel, (rotation @ rates)[2]])
+
+
+def landing_target(physics, data):
+    """World position (3,) and velocity (3,) of the landing-area centre on the top plate."""
+    pos, quat, vel, rates = ugv_pose(physics, data)
+    rotation = bmath.quat_to_3x3(quat)
+    lever = rotation @ jnp.asarray(physics.ids.target_in_ugv)
+    return pos + lever, vel + jnp.cross(rotation @ rates, lever)
+
+
+def touches(physics, data):
+    """What the drone touches now: (4,) booleans in TOUCH_CATEGORIES order."""
+    sensed = [
+        jnp.sum(data.sensordata[jnp.asarray(physics.ids.touch_sensors[c])]) > 0
+        for c in TOUCH_CATEGORIES
+    ]
+    return jnp.stack(sensed)
+
+
+def is_finite(data):
+    return jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+
+
+# --- Stepping ----------------------------------------------------------------------------------
+def controls(physics, data, ctrl_state, pos_setpoint, ugv_command, motors_on):
+    """Actuator controls (nu,) for one interval and the new controller state."""
+    pos, quat, vel, rates = drone_pose(physics, data)
+    thrusts, pid_state = pid.cascade(
+        physics.pid_gains, ctrl_state.pid, pos, quat, vel, rates, pos_setpoint, physics.control_dt
+    )
+    thrusts = jnp.where(motors_on, thrusts, 0.0)
+    wheels, drive_state = drive.closed_loop(
+        physics.drive_gains, ctrl_state.drive, ugv_command, ugv_motion(physics, data), physics.control_dt
+    )
+    ctrl = data.ctrl.at[jnp.asarray(physics.ids.rotor_actuators)].set(thrusts)
+    ctrl = ctrl.at[jnp.asarray(physics.ids.wheel_actuators)].set(wheels)
+    return ctrl, ControllerState(pid=pid_state, drive=drive_state)
+
+
+def control_step(physics, data, ctrl_state, pos_setpoint, ugv_command, motors_on=True):
+    """Advances one control interval.
+
+    Args:
+      data: mjx.Data of one environment.
+      ctrl_state: integrators of the PID and the drive.
+      pos_setpoint: (3,) drone position set-point, m.
+      ugv_command: (2,) commanded UGV speed (m/s) and turn rate (rad/s).
+      motors_on: scalar bool; False cuts the rotors (after a landing).
+
+    Returns:
+      (data, ctrl_state, touched) with ``touched`` (4,) true where the drone touched that
+      category (TOUCH_CATEGORIES) during any substep.
+    """
+    ctrl, ctrl_state = controls(physics, data, ctrl_state, pos_setpoint, ugv_command, motors_on)
+    data = data.replace(ctrl=ctrl)
+
+    def substep(d, _):
+        d = mjx.step(physics.model, d)
+        return d, touches(physics, d)
+
+    data, touched = jax.lax.scan(substep, data, None, length=physics.n_substeps)
+    return data, ctrl_state, jnp.any(touched, axis=0)

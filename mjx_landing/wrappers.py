@@ -1,0 +1,79 @@
+"""Small Brax wrappers for the landing task.
+
+- ``BalancedTaskVmap``: vectorises the env; environment ``i`` of the global batch (across
+  devices and hosts) gets task ``i mod T``, so every task has floor(N/T) or ceil(N/T) of
+  the N environments.
+- ``FreshStartAutoReset``: like Brax's ``AutoResetWrapper`` but a finished episode starts
+  again from a newly drawn start pose, keeping its environment's task.
+"""
+
+import jax
+import jax.numpy as jnp
+from brax.envs import base
+from brax.envs.wrappers import training as brax_training
+
+PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
+
+
+def _batch_offset(batch_size: int):
+    """Global index of this device's first environment (0 outside ``pmap``)."""
+    try:
+        device = jax.lax.axis_index(PMAP_AXIS)
+        devices = jax.lax.psum(1, PMAP_AXIS)
+    except NameError:  # not inside pmap: a single device
+        device, devices = 0, 1
+    return (jax.process_index() * devices + device) * batch_size
+
+
+def balanced_task_indices(batch_size: int, num_tasks: int, offset=0):
+    """Task index of each of ``batch_size`` environments: (offset + i) mod num_tasks."""
+    return (offset + jnp.arange(batch_size)) % num_tasks
+
+
+class BalancedTaskVmap(base.Wrapper):
+    """Vectorises ``LandingEnv`` over a batch of keys with tasks assigned round-robin."""
+
+    def reset(self, rng: jax.Array) -> base.State:
+        n = rng.shape[0]
+        env = self.env.unwrapped
+        index = balanced_task_indices(n, env.num_tasks, _batch_offset(n))
+        return jax.vmap(env.reset_with_task)(rng, env.task(index))
+
+    def step(self, state: base.State, action: jax.Array) -> base.State:
+        return jax.vmap(self.env.step)(state, action)
+
+
+class FreshStartAutoReset(base.Wrapper):
+    """Resets finished environments with a new random start pose and the same task."""
+
+    def step(self, state: base.State, action: jax.Array) -> base.State:
+        if "steps" in state.info:
+            state.info["steps"] = jnp.where(state.done, 0.0, state.info["steps"])
+        state = state.replace(done=jnp.zeros_like(state.done))
+        state = self.env.step(state, action)
+
+        keys = jax.vmap(jax.random.split)(state.info["rng"])  # (N, 2, key)
+        fresh = jax.vmap(self.env.unwrapped.reset_with_task)(keys[:, 1], state.info["task"])
+
+        def where_done(new, old):
+            done = jnp.reshape(state.done, state.done.shape + (1,) * (old.ndim - 1))
+            return jnp.where(done, new, old)
+
+        info = dict(state.info)
+        for key in fresh.info:
+            info[key] = jax.tree.map(where_done, fresh.info[key], state.info[key])
+        info["rng"] = jnp.where(state.done[:, None], keys[:, 0], state.info["rng"])
+        return state.replace(
+            pipeline_state=jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state),
+            obs=where_done(fresh.obs, state.obs),
+            info=info,
+        )
+
+
+def wrap_for_training(env, episode_length: int, action_repeat: int = 1, randomization_fn=None):
+    """Brax ``wrap_env_fn``: balanced tasks, episode bookkeeping, fresh-start auto-reset."""
+    if randomization_fn is not None:
+        raise ValueError("domain randomisation is not supported by the landing env")
+    env = BalancedTaskVmap(env)
+    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+    return FreshStartAutoReset(env)

@@ -1,0 +1,58 @@
+<!-- Clearpath Husky A200-sized skid-steer UGV (constants in SPEC.md). The chassis rides on
+     a free joint; four wheels on hinge joints are driven by velocity servos and roll on the
+     floor through real contacts, so skidding in turns is simulated, not scripted. The top
+     plate carries two landing areas as separate geoms: the outer (0.6 x 0.6 m) and, 4 mm
+     proud of it, the inner (0.3 x 0.3 m) whose touch counts as a landing. The body origin
+     sits at axle height; the top plate is at 0.39 m above the floor at rest. -->
+<mujoco model="husky">
+  <default>
+    <default class="wheel">
+      <joint type="hinge" axis="0 1 0" damping="0.1" armature="0.02"/>
+      <geom type="cylinder" size="0.1651 0.05715" zaxis="0 1 0" mass="2.64" contype="0"
+            conaffinity="0" condim="3" rgba="0.1 0.1 0.1 1"/>
+    </default>
+    <default class="drive">
+      <velocity kv="40" forcelimited="true" forcerange="-80 80"/>
+    </default>
+    <default class="ugv_visual">
+      <geom contype="0" conaffinity="0" group="1" mass="0" density="0"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <body name="husky" pos="0 0 0.1651">
+      <freejoint name="husky_root"/>
+      <camera name="follow" mode="trackcom" pos="-2.5 -3.5 2.6" xyaxes="0.81 -0.58 0 0.3 0.42 0.86"/>
+      <geom name="chassis" type="box" size="0.495 0.335 0.1125" pos="0 0 0.1125" mass="39.44"
+            contype="0" conaffinity="0" rgba="0.95 0.75 0.1 1"/>
+      <geom name="outer_area" type="box" size="0.3 0.3 0.002" pos="0 0 0.227" mass="0"
+            contype="0" conaffinity="0" condim="3" friction="1 0.005 0.0001" rgba="0.95 0.95 0.95 1"/>
+      <geom name="inner_area" type="box" size="0.15 0.15 0.002" pos="0 0 0.231" mass="0"
+            contype="0" conaffinity="0" condim="3" friction="1 0.005 0.0001" rgba="0.1 0.3 0.9 1"/>
+      <site name="landing_target" pos="0 0 0.233" size="0.01" rgba="1 0 0 1"/>
+      <body name="wheel_fl_link" pos="0.256 0.2775 0">
+        <joint name="wheel_fl" class="wheel"/>
+        <geom name="wheel_fl_geom" class="wheel"/>
+      </body>
+      <body name="wheel_rl_link" pos="-0.256 0.2775 0">
+        <joint name="wheel_rl" class="wheel"/>
+        <geom name="wheel_rl_geom" class="wheel"/>
+      </body>
+      <body name="wheel_fr_link" pos="0.256 -0.2775 0">
+        <joint name="wheel_fr" class="wheel"/>
+        <geom name="wheel_fr_geom" class="wheel"/>
+      </body>
+      <body name="wheel_rr_link" pos="-0.256 -0.2775 0">
+        <joint name="wheel_rr" class="wheel"/>
+        <geom name="wheel_rr_geom" class="wheel"/>
+      </body>
+    </body>
+  </worldbody>
+
+  <actuator>
+    <velocity name="drive_fl" class="drive" joint="wheel_fl"/>
+    <velocity name="drive_rl" class="drive" joint="wheel_rl"/>
+    <velocity name="drive_fr" class="drive" joint="wheel_fr"/>
+    <velocity name="drive_rr" class="drive" joint="wheel_rr"/>
+  </actuator>
+</mujoco>
