@@ -40,7 +40,104 @@ class EnvConfig:
     """k of eq. 4."""
     r_dock: float = 30.0
     """R_dock of eq. 4, given on the landing step."""
-    shaping_discount: float = 0.9
-    """gamma of the shaping term F = gamma phi(t) - phi(t-1); presets keep it equal to PPO's."""
+    shaping_discount: float | None = None
+    """gamma of the shaping F = gamma phi(t) - phi(t-1); None: PPO's discount in training,
+    the paper's 0.9 elsewhere."""
     tasks: tuple[tuple[float, float], ...] = C.TRAINING_TASKS
     """(speed m/s, turn rate rad/s) of each training task, balanced across environments."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Brax PPO hyper-parameters (see ``brax.training.agents.ppo.train``)."""
+
+    num_timesteps: int = 30_000_000
+    """Environment (policy) steps to train for."""
+    num_envs: int = 4096
+    """Parallel environments (split evenly over the devices)."""
+    unroll_length: int = 20
+    """Policy steps per environment between updates."""
+    batch_size: int = 256
+    """Trajectories of ``unroll_length`` per minibatch."""
+    num_minibatches: int = 32
+    """Minibatches per update; batch_size * num_minibatches must be a multiple of num_envs."""
+    num_updates_per_batch: int = 4
+    """Passes over each batch of experience."""
+    learning_rate: float = 3e-4
+    """Adam learning rate."""
+    entropy_cost: float = 1e-2
+    """Entropy bonus weight."""
+    discounting: float = 0.97
+    """PPO discount gamma."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clipping_epsilon: float = 0.3
+    """PPO ratio clip epsilon."""
+    reward_scaling: float = 1.0
+    """Multiplier on rewards before the loss."""
+    max_grad_norm: float | None = 1.0
+    """Global gradient-norm clip (None: no clip)."""
+    normalize_observations: bool = True
+    """Running mean/std normalisation of observations (exported with the policy)."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layers of the policy and value MLPs (the paper: 2 x 256)."""
+    activation: str = "relu"
+    """Hidden activation: relu (paper), tanh or swish."""
+    num_evals: int = 10
+    """Evaluations (and checkpoints) over the run, the first at step 0."""
+    num_eval_envs: int = 576
+    """Environments per evaluation (balanced over the tasks)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run: a preset's environment and PPO settings, seed and output."""
+
+    env: EnvConfig = EnvConfig()
+    ppo: PPOConfig = PPOConfig()
+    seed: int = 0
+    """PRNG seed for networks, start poses and exploration."""
+    out: str = "runs/latest"
+    """Run folder: config.json, metrics.jsonl, policy.npz, checkpoints/."""
+    devices: int | None = None
+    """Local devices to train on (default: all)."""
+    tensorboard: bool = False
+    """Also write TensorBoard event files to the run folder."""
+    resume: str | None = None
+    """Run folder to continue from its last checkpoint."""
+    compile_cache: str = "~/.cache/mjx_landing/jax"
+    """JAX persistent compilation cache ('' to disable)."""
+
+
+def _paper() -> TrainConfig:
+    # RLlib's batch of 4096 transitions from 27 workers: 27 envs x 8 steps x 19 minibatches
+    # = 4104 transitions per iteration, 30 SGD passes (RLlib's default), lr 5e-6 (Adam:
+    # Brax has no plain SGD), gamma 0.9, clip 0.3, 12 000 iterations.
+    return TrainConfig(
+        ppo=PPOConfig(
+            num_timesteps=12_000 * 4104, num_envs=27, unroll_length=8, batch_size=27,
+            num_minibatches=19, num_updates_per_batch=30, learning_rate=5e-6,
+            entropy_cost=0.0, discounting=0.9, gae_lambda=1.0, clipping_epsilon=0.3,
+            max_grad_norm=None, num_evals=50, num_eval_envs=27,
+        ),
+        out="runs/paper",
+    )
+
+
+def _smoke() -> TrainConfig:
+    return TrainConfig(
+        env=EnvConfig(episode_length=20),
+        ppo=PPOConfig(
+            num_timesteps=2_000, num_envs=18, unroll_length=5, batch_size=18,
+            num_minibatches=2, num_updates_per_batch=1, hidden_sizes=(32, 32), num_evals=2,
+            num_eval_envs=9,
+        ),
+        out="runs/smoke",
+    )
+
+
+PRESETS = {
+    "default": TrainConfig(),
+    "paper": _paper(),
+    "smoke": _smoke(),
+}

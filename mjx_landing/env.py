@@ -1,5 +1,7 @@
 """The task-conditioned landing environment on Brax's ``Env`` API over MJX."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from brax.envs import base
@@ -15,6 +17,7 @@ OBSERVATION_NAMES = (
 )
 ACTION_NAMES = ("offset_x", "offset_y", "offset_z")
 TERMINATIONS = ("landed", "collided", "out_of_bounds", "nonfinite")
+PAPER_DISCOUNT = 0.9  # gamma of the paper, for the shaping term when none is given
 METRICS = TERMINATIONS + ("timed_out", "time_to_land", "touchdown_offset")
 
 
@@ -44,6 +47,8 @@ class LandingEnv(base.Env):
     """
 
     def __init__(self, config: EnvConfig = EnvConfig(), physics: P.Physics | None = None):
+        if config.shaping_discount is None:
+            config = dataclasses.replace(config, shaping_discount=PAPER_DISCOUNT)
         self.config = config
         self.physics = physics or P.make_physics(config.control_dt, config.physics_dt)
         self._data0 = mjx.make_data(self.physics.model)
@@ -160,6 +165,7 @@ class LandingEnv(base.Env):
 
         f32 = lambda b: b.astype(jnp.float32)
         metrics = {
+            **state.metrics,
             "landed": f32(landed),
             "collided": f32(collided),
             "out_of_bounds": f32(out_of_bounds),

@@ -1,0 +1,56 @@
+"""Export Brax PPO policy parameters to a self-describing ``policy.npz``.
+
+The file holds plain arrays -- ``obs_mean``, ``obs_std`` (the observation normaliser),
+``layer{i}_weight`` / ``layer{i}_bias`` of the policy MLP, in order -- and ``metadata``, a
+JSON string (see ``metadata``). ``mjx_landing.inference`` reads it with numpy alone.
+"""
+
+import json
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+FORMAT = "mjx_landing.policy/1"
+
+
+def policy_arrays(normalizer_params, policy_params) -> dict[str, np.ndarray]:
+    """Flattens Brax's normaliser state and policy MLP parameters into named arrays."""
+    layers = policy_params["params"]
+    names = sorted(layers, key=lambda n: int(n.rsplit("_", 1)[-1]))
+    arrays = {
+        "obs_mean": np.asarray(normalizer_params.mean, dtype=np.float32),
+        "obs_std": np.asarray(normalizer_params.std, dtype=np.float32),
+    }
+    for i, name in enumerate(names):
+        arrays[f"layer{i}_weight"] = np.asarray(layers[name]["kernel"], dtype=np.float32)
+        arrays[f"layer{i}_bias"] = np.asarray(layers[name]["bias"], dtype=np.float32)
+    return arrays
+
+
+def atomic_write(path: pathlib.Path, write) -> None:
+    """Calls ``write(file)`` on a temporary file beside ``path``, then renames it into place."""
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_policy(path, normalizer_params, policy_params, metadata: dict) -> None:
+    """Writes ``policy.npz`` atomically: arrays plus a JSON ``metadata`` string."""
+    arrays = policy_arrays(normalizer_params, policy_params)
+    meta = {"format": FORMAT, "num_layers": sum(k.endswith("_weight") for k in arrays), **metadata}
+    arrays["metadata"] = np.array(json.dumps(meta, sort_keys=True))
+    atomic_write(pathlib.Path(path), lambda f: np.savez(f, **arrays))
