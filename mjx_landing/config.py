@@ -102,9 +102,14 @@ class TrainConfig:
     devices: int | None = None
     """Local devices to train on (default: all)."""
     tensorboard: bool = False
-    """Also write TensorBoard event files to the run folder."""
+    """Also write TensorBoard event files to RUN_DIR/tensorboard (evaluation and training
+    metrics, by env step)."""
     resume: str | None = None
-    """Run folder to continue from its last checkpoint."""
+    """Run folder to continue from its last checkpoint: its config.json gives every default
+    (flags such as --num-timesteps override it); the step count continues."""
+    progress_lines: int = 20
+    """Progress lines between evaluations over the whole run, from Brax's training-metrics
+    callback (training episodes' success, reward, steps/s); 0: a line per evaluation only."""
     compile_cache: str = "~/.cache/mjx_landing/jax"
     """JAX persistent compilation cache ('' to disable)."""
 
@@ -134,6 +139,29 @@ def _smoke() -> TrainConfig:
         ),
         out="runs/smoke",
     )
+
+
+def train_config_from_dict(data: dict) -> TrainConfig:
+    """The TrainConfig a run folder's config.json holds (``dataclasses.asdict`` of one).
+
+    Raises ValueError, with a one-line message, for keys this version does not know.
+    """
+    def build(cls, values: dict, where: str):
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"{where} holds unknown setting(s) {', '.join(unknown)}")
+        return cls(**values)
+
+    data = dict(data)
+    env = dict(data.pop("env", {}))
+    if "tasks" in env:
+        env["tasks"] = tuple(tuple(t) for t in env["tasks"])
+    ppo = dict(data.pop("ppo", {}))
+    if "hidden_sizes" in ppo:
+        ppo["hidden_sizes"] = tuple(ppo["hidden_sizes"])
+    return build(TrainConfig, {**data, "env": build(EnvConfig, env, "config.json 'env'"),
+                               "ppo": build(PPOConfig, ppo, "config.json 'ppo'")}, "config.json")
 
 
 PRESETS = {
