@@ -10,6 +10,7 @@
 import json
 import pathlib
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -56,28 +57,59 @@ class NumpyPolicy:
         return self.action(obs) * self.action_limit
 
 
+def _check_layers(path, policy: NumpyPolicy) -> None:
+    """Shapes that chain: obs (n,) -> layer0 (n, h0) -> ... -> (h, >= action_size)."""
+    n = policy.observation_size if policy.obs_mean.ndim == 1 else -1
+    if n < 1 or policy.obs_std.shape != (n,):
+        raise PolicyFileError(f"{path}: obs_mean/obs_std are not two vectors of one length")
+    if not policy.weights:
+        raise PolicyFileError(f"{path}: holds no layers")
+    width = n
+    for i, (w, b) in enumerate(zip(policy.weights, policy.biases)):
+        if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
+            what = "the observation size" if i == 0 else f"layer {i - 1}"
+            raise PolicyFileError(f"{path}: layer {i} of shape {w.shape} (bias {b.shape}) does not follow {what}")
+        width = w.shape[1]
+    if width < policy.action_size:
+        raise PolicyFileError(f"{path}: the last layer gives {width} outputs for {policy.action_size} actions")
+
+
 def load_policy(path, expected_observation_size: int | None = None) -> NumpyPolicy:
     """Reads a ``policy.npz`` written by ``mjx_landing.export``."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise PolicyFileError(f"policy file not found: {path}")
     try:
+        with open(path, "rb") as f:
+            magic = f.read(6)
+        if magic == b"\x93NUMPY":
+            raise ValueError("a single .npy array, not an npz archive")
+        if not zipfile.is_zipfile(path):  # also what a truncated npz looks like
+            raise ValueError("empty file" if not magic else "truncated, or not an npz archive")
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise PolicyFileError(f"{path} is not a readable npz policy file ({e})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        raise PolicyFileError(f"{path} is not a readable npz policy file ({reason})") from None
     try:
         metadata = json.loads(str(arrays["metadata"]))
+        if not isinstance(metadata, dict):
+            raise PolicyFileError(f"{path}: metadata is not a JSON object")
         if metadata.get("format") != FORMAT:
             raise PolicyFileError(f"{path}: unknown format {metadata.get('format')!r}")
         n = int(metadata["num_layers"])
         weights = [arrays[f"layer{i}_weight"] for i in range(n)]
         biases = [arrays[f"layer{i}_bias"] for i in range(n)]
+        if metadata.get("activation") not in _ACTIVATIONS:
+            raise PolicyFileError(f"{path}: unknown activation {metadata.get('activation')!r}")
         policy = NumpyPolicy(arrays["obs_mean"], arrays["obs_std"], weights, biases, metadata)
+    except PolicyFileError:
+        raise
     except KeyError as e:
         raise PolicyFileError(f"{path}: missing entry {e} (not an mjx_landing policy)") from None
-    if weights[0].shape[0] != policy.observation_size:
-        raise PolicyFileError(f"{path}: first layer does not match the observation size")
+    except (ValueError, TypeError) as e:  # metadata that is not JSON, a num_layers that is no number
+        raise PolicyFileError(f"{path}: unreadable metadata ({' '.join(str(e).split())})") from None
+    _check_layers(path, policy)
     if expected_observation_size is not None and policy.observation_size != expected_observation_size:
         raise PolicyFileError(
             f"{path}: policy takes {policy.observation_size} observations, "
