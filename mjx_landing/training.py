@@ -10,11 +10,14 @@ import json
 import math
 import os
 import pathlib
+import shutil
 import sys
 import time
 
 import jax
 import numpy as np
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import checkpoint as ppo_checkpoint
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo
 
@@ -149,36 +152,130 @@ def _format_duration(seconds: float) -> str:
     return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
 
-class RunLogger:
-    """Progress lines on stdout and one JSON line per evaluation in metrics.jsonl."""
+class CompileClock:
+    """Adds up JAX's compile-time events while it is entered (a context manager).
 
-    def __init__(self, run_dir: pathlib.Path, total_steps: int, stream=sys.stdout):
+    Tracing, lowering to MLIR, XLA compilation and reads from the persistent compilation
+    cache are what a run spends before its first step; ``summary()`` says how long each took.
+    """
+
+    EVENTS = {
+        "/jax/core/compile/jaxpr_trace_duration": "trace",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+        "/jax/core/compile/backend_compile_duration": "xla",
+        "/jax/compilation_cache/cache_retrieval_time_sec": "cache",
+    }
+
+    def __init__(self):
+        self.seconds = dict.fromkeys(self.EVENTS.values(), 0.0)
+        self.cache_hits = 0
+
+    def _on_duration(self, event, duration, **_):
+        key = self.EVENTS.get(event)
+        if key is not None:
+            self.seconds[key] += float(duration)
+
+    def _on_event(self, event, **_):
+        if event == "/jax/compilation_cache/cache_hits":
+            self.cache_hits += 1
+
+    def __enter__(self):
+        jax.monitoring.register_event_duration_secs_listener(self._on_duration)
+        jax.monitoring.register_event_listener(self._on_event)
+        return self
+
+    def __exit__(self, *exc):
+        jax.monitoring.unregister_event_duration_listener(self._on_duration)
+        jax.monitoring.unregister_event_listener(self._on_event)
+        return False
+
+    @property
+    def total(self) -> float:
+        return sum(self.seconds.values())
+
+    def summary(self) -> str:
+        s = self.seconds
+        return (f"{self.total:.1f} s compiling (XLA {s['xla']:.1f} s, tracing and lowering "
+                f"{s['trace'] + s['lower']:.1f} s, {self.cache_hits} program(s) read from the "
+                f"persistent cache in {s['cache']:.1f} s)")
+
+
+class RunLogger:
+    """Progress lines on stdout, one JSON line per evaluation in metrics.jsonl and, given a
+    TensorBoard ``writer``, every metric as a scalar.
+
+    Brax calls ``progress`` after every evaluation (``eval/...`` and ``training/...``
+    metrics) and, with ``log_training_metrics``, in between from inside the compiled
+    training loop (``episode/...``: the training episodes finished since the last line).
+    Brax counts env steps from 0 in every ``ppo.train`` call; ``step_offset`` (the restored
+    checkpoint's step on resume) makes every logged step global, and ``elapsed_offset``
+    continues the run's ``elapsed_s``.
+    """
+
+    def __init__(self, run_dir: pathlib.Path, total_steps: int, stream=sys.stdout,
+                 step_offset: int = 0, elapsed_offset: float = 0.0, writer=None, clock=None):
         self.metrics_path = run_dir / "metrics.jsonl"
         self.total = total_steps
         self.stream = stream
         self.start = time.time()
+        self.step_offset = int(step_offset)
+        self.elapsed_offset = float(elapsed_offset)
+        self.writer = writer
+        self.clock = clock
         self.last_success = float("nan")
+        self.last_eval_step = None
         self.compiled = False
+        self._anchor = None  # (time, step) of the first line after compilation: ETA base
+        self._logged = set()
+        if self.metrics_path.exists():
+            self._logged = {json.loads(line)["step"] for line in self.metrics_path.read_text().splitlines() if line}
 
     def say(self, text: str) -> None:
         print(text, file=self.stream, flush=True)
 
     def progress(self, step: int, metrics: dict) -> None:
-        elapsed = time.time() - self.start
-        if "eval/episode_landed" in metrics:
+        now = time.time()
+        elapsed = now - self.start
+        step = int(step) + self.step_offset
+        training = any(k.startswith("episode/") for k in metrics)
+        if not training and "eval/episode_landed" in metrics:
             self.last_success = float(metrics["eval/episode_landed"])
-            self._append_jsonl(step, elapsed, metrics)
-        if step > 0 and not self.compiled:
+            self.last_eval_step = step
+            if step not in self._logged:
+                self._logged.add(step)
+                self._append_jsonl(step, self.elapsed_offset + elapsed, metrics)
+        if self.writer is not None:
+            for k, v in metrics.items():
+                self.writer.add_scalar(k, float(np.asarray(v)), step)
+            if not training:
+                self.writer.flush()
+        if step > self.step_offset and not self.compiled:
             self.compiled = True
-            self.say(f"compiled and ran the first epoch in {elapsed:.1f} s")
-        rate = float(metrics.get("training/sps", metrics.get("steps_per_second", 0.0)))
+            detail = f"; {self.clock.summary()}" if self.clock is not None else ""
+            self.say(f"compiled: the first training steps ran {elapsed:.1f} s after the start{detail}")
+        if step > self.step_offset and self._anchor is None:
+            self._anchor = (now, step)
+        if training:
+            rate = float(metrics.get("episode/sps", 0.0))
+        else:
+            rate = float(metrics.get("training/sps", metrics.get("steps_per_second", 0.0)))
         frac = min(step / self.total, 1.0) if self.total else 1.0
-        eta = (elapsed / frac - elapsed) if frac > 0 else float("nan")
+        eta = float("nan")
+        if self._anchor is not None and step > self._anchor[1]:
+            eta = (self.total - step) * (now - self._anchor[0]) / (step - self._anchor[1])
+        elif step >= self.total:
+            eta = 0.0
         eta_txt = _format_duration(eta) if math.isfinite(eta) else "?"
+        if training:
+            what = (f"training episodes: success {100 * float(metrics.get('episode/landed', math.nan)):.1f}%, "
+                    f"reward {float(metrics.get('episode/sum_reward', math.nan)):.2f}")
+        else:
+            what = f"eval success {100 * self.last_success:.1f}%"
+            if "eval/episode_reward" in metrics:
+                what += f", reward {float(metrics['eval/episode_reward']):.2f}"
         self.say(
             f"[{100 * frac:5.1f}%] step {step:,}/{self.total:,} | {rate:,.0f} steps/s | "
-            f"elapsed {_format_duration(elapsed)} | ETA {eta_txt} | "
-            f"success {100 * self.last_success:.1f}%"
+            f"elapsed {_format_duration(elapsed)} | ETA {eta_txt} | {what}"
         )
 
     def _append_jsonl(self, step: int, elapsed: float, metrics: dict) -> None:
@@ -188,14 +285,116 @@ class RunLogger:
             f.write(json.dumps(row) + "\n")
 
 
+CHECKPOINTS = "checkpoints"
+ARCHITECTURE = ("hidden_sizes", "activation", "normalize_observations")
+"""PPOConfig fields a checkpoint fixes: a resumed run cannot change them."""
+
+
+def checkpoints(run_dir) -> list[tuple[int, pathlib.Path]]:
+    """The run's complete checkpoints as (step, folder), oldest first."""
+    root = pathlib.Path(run_dir) / CHECKPOINTS
+    if not root.is_dir():
+        return []
+    return sorted((int(p.name), p) for p in root.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def save_checkpoint(run_dir: pathlib.Path, step: int, params, config) -> pathlib.Path:
+    """Brax's PPO checkpoint of ``params`` (normaliser, policy, value) as
+    RUN_DIR/checkpoints/<step, 12 digits>; written beside it and renamed into place, so a
+    run killed while writing leaves no partial checkpoint behind to resume from."""
+    root = run_dir / CHECKPOINTS
+    root.mkdir(exist_ok=True)
+    staging = (root / ".incomplete").resolve()
+    shutil.rmtree(staging, ignore_errors=True)
+    ppo_checkpoint.save(staging, int(step), params, config)
+    final = root / f"{int(step):012d}"
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(staging / final.name, final)
+    shutil.rmtree(staging, ignore_errors=True)
+    return final
+
+
+@dataclasses.dataclass
+class ResumePoint:
+    """Where a resumed run starts: its latest checkpoint."""
+
+    step: int
+    path: pathlib.Path
+    params: tuple  # (normaliser, policy, value), as brax's checkpoint.load gives them
+    elapsed_s: float  # the run's elapsed_s at that step, from metrics.jsonl
+
+
+def _read_metrics(path: pathlib.Path) -> list[dict]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:  # a line cut short by a kill
+            pass
+    return rows
+
+
+def resume_point(cfg: TrainConfig, run_dir: pathlib.Path) -> ResumePoint:
+    """Checks that ``cfg`` can continue the run in ``run_dir`` and loads its last checkpoint.
+
+    metrics.jsonl keeps the rows up to the checkpoint's step (later ones, if a run died
+    between writing them and its next checkpoint, are dropped: those steps are retrained).
+    """
+    if pathlib.Path(cfg.resume).expanduser().resolve() != run_dir.resolve():
+        raise ConfigError(f"--resume {cfg.resume} and --out {cfg.out} differ: a run continues in its own folder")
+    try:
+        saved = json.loads((run_dir / "config.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError(f"--resume {cfg.resume}: cannot read its config.json ({e})") from None
+    now = json.loads(json.dumps(dataclasses.asdict(cfg.ppo)))
+    for name in ARCHITECTURE:
+        if name in saved.get("ppo", {}) and saved["ppo"][name] != now[name]:
+            raise ConfigError(
+                f"--{name.replace('_', '-')} {now[name]} differs from the resumed run's "
+                f"{saved['ppo'][name]}: its checkpoint holds another network"
+            )
+    found = checkpoints(run_dir)
+    if not found:
+        raise ConfigError(
+            f"--resume {cfg.resume}: no checkpoint in {run_dir / CHECKPOINTS} (a run writes one "
+            "at each evaluation after step 0)"
+        )
+    step, path = found[-1]
+    params = tuple(ppo_checkpoint.load(path.resolve()))
+    metrics_path = run_dir / "metrics.jsonl"
+    rows = [r for r in _read_metrics(metrics_path) if r.get("step", math.inf) <= step]
+    text = "".join(json.dumps(r) + "\n" for r in rows)
+    export.atomic_write(metrics_path, lambda f: f.write(text.encode()))
+    return ResumePoint(step, path, params, float(rows[-1]["elapsed_s"]) if rows else 0.0)
+
+
+def session_schedule(cfg: TrainConfig, done_steps: int) -> tuple[int, int]:
+    """(num_timesteps, num_evals) for ``ppo.train`` to train the steps left after
+    ``done_steps``, with about as many steps between evaluations as the whole run has."""
+    p = cfg.ppo
+    left = p.num_timesteps - done_steps
+    if done_steps == 0:
+        return p.num_timesteps, p.num_evals
+    epochs = max(1, math.ceil(max(p.num_evals - 1, 1) * left / p.num_timesteps))
+    return left, epochs + 1
+
+
 def _write_json(path: pathlib.Path, obj) -> None:
     export.atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2).encode()))
 
 
 def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
-    """Runs Brax PPO on the landing env as ``cfg`` says and fills the run folder."""
+    """Runs Brax PPO on the landing env as ``cfg`` says and fills the run folder.
+
+    With ``cfg.resume`` it continues that run (its folder must be ``cfg.out``) from its
+    last checkpoint: policy, value function and observation normaliser are restored, the
+    step count continues; see docs/resume.md for what is not.
+    """
     validate(cfg)
     run_dir = prepare_run_dir(cfg.out)
+    resume = resume_point(cfg, run_dir) if cfg.resume else None
     enable_compile_cache(cfg.compile_cache)
     compat.install()
 
@@ -204,49 +403,92 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
     cfg = dataclasses.replace(cfg, env=env_cfg)
     _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
     metrics_path = run_dir / "metrics.jsonl"
-    if metrics_path.exists():
-        metrics_path.unlink()
-    logger = RunLogger(run_dir, cfg.ppo.num_timesteps, stream)
+    if resume is None:
+        if metrics_path.exists():
+            metrics_path.unlink()
+        shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)  # the overwritten run's
+    offset = resume.step if resume else 0
+    p = cfg.ppo
+    num_timesteps, num_evals = session_schedule(cfg, offset)
+    factory = network_factory(cfg)
     meta = policy_metadata(cfg, env)
     policy_path = run_dir / "policy.npz"
 
-    def save_policy(step, make_policy, params):
+    def save_policy(step, params):
         export.save_policy(policy_path, params[0], params[1], {**meta, "env_steps": int(step)})
 
-    p = cfg.ppo
+    if resume is not None:
+        print(f"resuming {run_dir} from checkpoint {resume.path.name} (step {resume.step:,}): "
+              "policy, value function and observation normaliser restored; the Adam optimiser "
+              "state, environment states and PRNG stream start afresh", file=stream, flush=True)
+        if num_timesteps <= 0:
+            save_policy(resume.step, resume.params)
+            nets = factory(env.observation_size, env.action_size,
+                           preprocess_observations_fn=running_statistics.normalize)
+            print(f"nothing left to train: step {resume.step:,} >= --num-timesteps "
+                  f"{p.num_timesteps:,}; policy at {policy_path}", file=stream, flush=True)
+            return TrainResult(run_dir, resume.params, ppo_networks.make_inference_fn(nets), {},
+                               resume.step)
+
+    writer = None
+    if cfg.tensorboard:
+        from tensorboardX import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir / "tensorboard"))
+    clock = CompileClock()
+    logger = RunLogger(run_dir, p.num_timesteps, stream, step_offset=offset,
+                       elapsed_offset=resume.elapsed_s if resume else 0.0, writer=writer, clock=clock)
+    ckpt_config = ppo_checkpoint.network_config(
+        observation_size=env.observation_size, action_size=env.action_size,
+        normalize_observations=p.normalize_observations, network_factory=factory,
+    )
+
+    def on_params(step, make_policy, params):
+        save_policy(offset + int(step), params)
+        if int(step) > 0:  # local step 0: the initial (or just restored) parameters
+            save_checkpoint(run_dir, offset + int(step), params, ckpt_config)
+
     logger.say(
         f"training on {device_count(cfg)} {jax.default_backend()} device(s), {p.num_envs} envs, "
-        f"{p.num_timesteps:,} steps; compiling (a minute or more on a CPU)..."
+        f"{num_timesteps:,} steps ({num_evals} evaluations); compiling (a minute or more on a CPU)..."
     )
-    with jax.default_matmul_precision("highest"):
-        make_policy, params, metrics = ppo.train(
-            environment=env,
-            num_timesteps=p.num_timesteps,
-            max_devices_per_host=cfg.devices,
-            wrap_env_fn=wrappers.wrap_for_training,
-            episode_length=env_cfg.episode_length,
-            num_envs=p.num_envs,
-            unroll_length=p.unroll_length,
-            batch_size=p.batch_size,
-            num_minibatches=p.num_minibatches,
-            num_updates_per_batch=p.num_updates_per_batch,
-            learning_rate=p.learning_rate,
-            entropy_cost=p.entropy_cost,
-            discounting=p.discounting,
-            gae_lambda=p.gae_lambda,
-            clipping_epsilon=p.clipping_epsilon,
-            reward_scaling=p.reward_scaling,
-            max_grad_norm=p.max_grad_norm,
-            normalize_observations=p.normalize_observations,
-            network_factory=network_factory(cfg),
-            seed=cfg.seed,
-            num_evals=p.num_evals,
-            num_eval_envs=p.num_eval_envs,
-            deterministic_eval=True,
-            progress_fn=logger.progress,
-            policy_params_fn=save_policy,
-        )
-    steps = int(json.loads(metrics_path.read_text().splitlines()[-1])["step"]) if metrics_path.exists() else 0
-    save_policy(steps, make_policy, params)
-    logger.say(f"done: {steps:,} steps in {_format_duration(time.time() - logger.start)}; policy at {policy_path}")
+    try:
+        with clock, jax.default_matmul_precision("highest"):
+            make_policy, params, metrics = ppo.train(
+                environment=env,
+                num_timesteps=num_timesteps,
+                max_devices_per_host=cfg.devices,
+                wrap_env_fn=wrappers.wrap_for_training,
+                episode_length=env_cfg.episode_length,
+                num_envs=p.num_envs,
+                unroll_length=p.unroll_length,
+                batch_size=p.batch_size,
+                num_minibatches=p.num_minibatches,
+                num_updates_per_batch=p.num_updates_per_batch,
+                learning_rate=p.learning_rate,
+                entropy_cost=p.entropy_cost,
+                discounting=p.discounting,
+                gae_lambda=p.gae_lambda,
+                clipping_epsilon=p.clipping_epsilon,
+                reward_scaling=p.reward_scaling,
+                max_grad_norm=p.max_grad_norm,
+                normalize_observations=p.normalize_observations,
+                network_factory=factory,
+                seed=(cfg.seed + offset) % 2**31,
+                num_evals=num_evals,
+                num_eval_envs=p.num_eval_envs,
+                deterministic_eval=True,
+                log_training_metrics=cfg.progress_lines > 0,
+                training_metrics_steps=max(1, math.ceil(num_timesteps / max(cfg.progress_lines, 1))),
+                progress_fn=logger.progress,
+                policy_params_fn=on_params,
+                restore_params=resume.params if resume else None,
+            )
+    finally:
+        if writer is not None:
+            writer.close()
+    steps = logger.last_eval_step if logger.last_eval_step is not None else offset
+    save_policy(steps, params)
+    logger.say(f"done: {steps:,} steps in {_format_duration(time.time() - logger.start)} "
+               f"({clock.summary()}); policy at {policy_path}")
     return TrainResult(run_dir, params, make_policy, metrics, steps)
