@@ -30,6 +30,10 @@ class PIDGains:
     Position gains are DSLPIDControl's for the cf2x. Its attitude P and rate D gains are
     halved here: at our 50 Hz controller rate the original ones leave a 2 cm limit cycle
     after a 0.2 m step (10 % overshoot); halved, the ripple is 4 mm and the overshoot 6 %.
+    The yaw rate D gain is halved too (1.2e4 -> 6e3): at 50 Hz the original makes the yaw
+    loop unstable (rate-loop gain D * dyaw/dPWM / Izz * dt = 2.7 > 2; discrete spectral
+    radius 1.8), leaving a period-2 yaw limit cycle bounded only by the torque clip
+    (0.3 deg peak to peak after a diagonal step); with 6e3 the radius is 0.53.
     """
 
     pos_p: tuple[float, float, float] = (0.4, 0.4, 1.25)  # N/m
@@ -39,7 +43,7 @@ class PIDGains:
     att_p: tuple[float, float, float] = (35000.0, 35000.0, 60000.0)  # PWM per unit rotation error
     att_i: tuple[float, float, float] = (0.0, 0.0, 500.0)  # PWM per (unit error * s)
     att_i_limit: tuple[float, float, float] = (1.0, 1.0, 1500.0)
-    rate_d: tuple[float, float, float] = (10000.0, 10000.0, 12000.0)  # PWM per rad/s
+    rate_d: tuple[float, float, float] = (10000.0, 10000.0, 6000.0)  # PWM per rad/s
     torque_limit: float = 3200.0  # PWM
     mass: float = C.CF_MASS  # kg
     gravity: float = C.GRAVITY  # m/s^2

@@ -3,11 +3,21 @@
      floor through real contacts, so skidding in turns is simulated, not scripted. The top
      plate carries two landing areas as separate geoms: the outer (0.6 x 0.6 m) and, 4 mm
      proud of it, the inner (0.3 x 0.3 m) whose touch counts as a landing. The body origin
-     sits at axle height; the top plate is at 0.39 m above the floor at rest. -->
+     sits at axle height; the top plate is 0.39 m above the floor with rigid wheels, 0.384 m
+     at rest on the compliant tyre contacts of scene.xml. The chassis starts at that settled
+     height, 6.0 mm below the wheel radius: started exactly at the radius, every wheel
+     contact began at distance 0, on or off by float rounding, which gave the first physics
+     step a random yaw kick (up to 0.008 rad/s) that differed between a vmapped batch and a
+     single run.
+     Wheel armature 0.5 kg m^2 stands for the motor and gearbox inertia reflected to the
+     wheel (a motor rotor of ~1e-4 kg m^2 behind a ~70:1 gearbox). With 0.02 (wheel alone:
+     0.056 kg m^2), a wheel unloaded by the contacts under its servo saturated at +-80 N m
+     gained 14 rad/s per 0.01 s step, overshot, and bang-banged between -2 and -16 rad/s
+     (command -10) in skid turns. -->
 <mujoco model="husky">
   <default>
     <default class="wheel">
-      <joint type="hinge" axis="0 1 0" damping="0.1" armature="0.02"/>
+      <joint type="hinge" axis="0 1 0" damping="0.1" armature="0.5"/>
       <geom type="cylinder" size="0.1651 0.05715" zaxis="0 1 0" mass="2.64" contype="0"
             conaffinity="0" condim="3" rgba="0.1 0.1 0.1 1"/>
     </default>
@@ -20,7 +30,7 @@
   </default>
 
   <worldbody>
-    <body name="husky" pos="0 0 0.1651">
+    <body name="husky" pos="0 0 0.15910">
       <freejoint name="husky_root"/>
       <camera name="follow" mode="trackcom" pos="-2.5 -3.5 2.6" xyaxes="0.81 -0.58 0 0.3 0.42 0.86"/>
       <geom name="chassis" type="box" size="0.495 0.335 0.1125" pos="0 0 0.1125" mass="39.44"

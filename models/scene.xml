@@ -2,7 +2,13 @@
      paper's nominal start pose. Only the contact pairs that matter exist (every geom has
      contype = conaffinity = 0; the pairs below are explicit): wheels on the floor, and the
      drone's four feet against the floor, the chassis and both landing areas. Contact
-     sensors (data="found") tell the environment what the drone touches. -->
+     sensors (data="found") tell the environment what the drone touches.
+     The wheel-floor contacts are compliant, like tyres (solref 0.1 s, solimp 0.3-0.95 over
+     1 cm; 6 mm sag at rest). With MuJoCo's default stiff contacts the rigid four-wheeled
+     chassis rocked on diagonal wheel pairs in skid turns (the lateral skid friction twists
+     it), lifting wheels alternately at the control rate: the plate bounced 15-90 mm, the
+     chassis moved up and down at up to 1 m/s, a resting drone was thrown off, and about one
+     10 s turning run in 50 flipped the UGV. Now turns are smooth (chassis |vz| ~1 mm/s). -->
 <mujoco model="landing_scene">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.01" iterations="4" ls_iterations="8" integrator="implicitfast"/>
@@ -25,10 +31,10 @@
   </worldbody>
 
   <contact>
-    <pair name="floor_wheel_fl" geom1="floor" geom2="wheel_fl_geom" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001"/>
-    <pair name="floor_wheel_rl" geom1="floor" geom2="wheel_rl_geom" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001"/>
-    <pair name="floor_wheel_fr" geom1="floor" geom2="wheel_fr_geom" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001"/>
-    <pair name="floor_wheel_rr" geom1="floor" geom2="wheel_rr_geom" condim="3" friction="0.8 0.8 0.005 0.0001 0.0001"/>
+    <pair name="floor_wheel_fl" geom1="floor" geom2="wheel_fl_geom" condim="3" solref="0.1 1" solimp="0.3 0.95 0.01" friction="0.8 0.8 0.005 0.0001 0.0001"/>
+    <pair name="floor_wheel_rl" geom1="floor" geom2="wheel_rl_geom" condim="3" solref="0.1 1" solimp="0.3 0.95 0.01" friction="0.8 0.8 0.005 0.0001 0.0001"/>
+    <pair name="floor_wheel_fr" geom1="floor" geom2="wheel_fr_geom" condim="3" solref="0.1 1" solimp="0.3 0.95 0.01" friction="0.8 0.8 0.005 0.0001 0.0001"/>
+    <pair name="floor_wheel_rr" geom1="floor" geom2="wheel_rr_geom" condim="3" solref="0.1 1" solimp="0.3 0.95 0.01" friction="0.8 0.8 0.005 0.0001 0.0001"/>
     <pair geom1="floor" geom2="drone_foot0"/>
     <pair geom1="floor" geom2="drone_foot1"/>
     <pair geom1="floor" geom2="drone_foot2"/>
