@@ -11,7 +11,9 @@ import math
 import os
 import pathlib
 import shutil
+import signal
 import sys
+import threading
 import time
 
 import jax
@@ -30,6 +32,95 @@ from mjx_landing.config import TrainConfig
 
 class ConfigError(ValueError):
     """A configuration a run cannot start with; its message is one line for the user."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped ``train``: ``policy_path`` holds the policy of env step ``step``
+    (None if the run was stopped before its first policy). The message is one line."""
+
+    def __init__(self, step: int, policy_path, resume_dir=None):
+        self.step, self.policy_path = int(step), policy_path
+        text = f"interrupted at step {self.step:,}: "
+        text += f"policy saved to {policy_path}" if policy_path else "no policy yet, nothing saved"
+        if resume_dir is not None:
+            text += f"; continue with --resume {resume_dir} --out {resume_dir}"
+        super().__init__(text)
+
+
+class InterruptGuard:
+    """Ctrl-C (SIGINT) around ``ppo.train``, which is one blocking call.
+
+    The first SIGINT only asks to stop: the next ``policy_params_fn`` call (wrapped by
+    ``track``; Brax makes it after every training epoch, from Python, outside compiled
+    code) first saves the policy and checkpoint as usual, then raises KeyboardInterrupt.
+    A second SIGINT raises KeyboardInterrupt at once. Leaving the ``with`` block on a
+    KeyboardInterrupt writes the latest parameters seen to policy.npz again (a save the
+    interrupt cut short leaves the previous file) and raises ``TrainingInterrupted``.
+    """
+
+    def __init__(self, save_policy, policy_path, offset: int = 0, resume_dir=None, stream=sys.stderr):
+        self.save_policy = save_policy  # (global step, params) -> None
+        self.policy_path = policy_path
+        self.offset = int(offset)
+        self.resume_dir = resume_dir  # a folder --resume can continue (checkpoints written)
+        self.stream = stream
+        self.latest = None  # (global step, params) of the last policy_params_fn call
+        self.requested = False
+        self._installed = False
+        self._previous = None
+
+    def track(self, fn):
+        def policy_params_fn(step, make_policy, params):
+            self.latest = (self.offset + int(step), params)
+            fn(step, make_policy, params)
+            if self.requested:
+                raise KeyboardInterrupt
+        return policy_params_fn
+
+    def _on_sigint(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        try:
+            print("Ctrl-C: stopping after this epoch, once the policy is saved (Ctrl-C again: "
+                  "stop now with the last evaluation's policy)", file=self.stream, flush=True)
+        except RuntimeError:  # the stream was being written when the signal came
+            pass
+
+    @staticmethod
+    def _main_thread() -> bool:
+        return threading.current_thread() is threading.main_thread()
+
+    @staticmethod
+    def _set_sigint(handler):
+        """Installs ``handler`` and returns the one it replaced (SIG_DFL if set outside Python)."""
+        previous = signal.signal(signal.SIGINT, handler)
+        return signal.SIG_DFL if previous is None else previous
+
+    def __enter__(self):
+        if self._main_thread():
+            self._previous, self._installed = self._set_sigint(self._on_sigint), True
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self._installed:
+            self._set_sigint(self._previous)
+            self._installed = False
+        if exc_type is None or not issubclass(exc_type, KeyboardInterrupt):
+            return False
+        if isinstance(exc, TrainingInterrupted):
+            return False
+        ignored = self._set_sigint(signal.SIG_IGN) if self._main_thread() else None
+        try:  # no further Ctrl-C may cut this save short
+            if self.latest is None:
+                raise TrainingInterrupted(self.offset, None) from None
+            step, params = self.latest
+            self.save_policy(step, params)
+            resumable = self.resume_dir is not None and step > self.offset
+            raise TrainingInterrupted(step, self.policy_path, self.resume_dir if resumable else None) from None
+        finally:
+            if ignored is not None:
+                self._set_sigint(ignored)
 
 
 @dataclasses.dataclass
@@ -79,10 +170,33 @@ def validate(cfg: TrainConfig) -> None:
             f"--batch-size x --num-minibatches ({p.batch_size} x {p.num_minibatches}) "
             f"must be a multiple of --num-envs {p.num_envs}"
         )
+    if p.batch_size % n_dev:  # Brax splits each device's share into num_minibatches
+        raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {n_dev} devices")
     if p.activation not in ("relu", "tanh", "swish"):
         raise ConfigError(f"--activation must be relu, tanh or swish, got {p.activation!r}")
+    if any(h <= 0 for h in p.hidden_sizes):
+        raise ConfigError(f"--hidden-sizes must be positive, got {' '.join(map(str, p.hidden_sizes))}")
+    if not (p.learning_rate > 0 and math.isfinite(p.learning_rate)):
+        raise ConfigError(f"--learning-rate must be a positive number, got {p.learning_rate}")
+    if not 0 < p.discounting <= 1:
+        raise ConfigError(f"--discounting must be in (0, 1], got {p.discounting}")
+    e = cfg.env
     if cfg.env.episode_length <= 0:
         raise ConfigError(f"--episode-length must be positive, got {cfg.env.episode_length}")
+    for name in ("control_steps", "landing_steps"):
+        if getattr(e, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(e, name)}")
+    for name in ("physics_dt", "control_dt", "action_limit", "boundary"):
+        value = getattr(e, name)
+        if not (value > 0 and math.isfinite(value)):
+            raise ConfigError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+    substeps = round(e.control_dt / e.physics_dt)
+    if substeps < 1 or abs(substeps * e.physics_dt - e.control_dt) > 1e-9:
+        raise ConfigError(f"--physics-dt {e.physics_dt} must divide --control-dt {e.control_dt} into whole steps")
+    if not e.tasks:
+        raise ConfigError("--tasks holds no task: give speed and turn rate pairs, e.g. --tasks 0.1 0 0.2 0.5")
+    if not all(math.isfinite(x) for task in e.tasks for x in task):
+        raise ConfigError(f"--tasks must be finite numbers, got {e.tasks}")
 
 
 def prepare_run_dir(out: str) -> pathlib.Path:
@@ -448,12 +562,14 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
         if int(step) > 0:  # local step 0: the initial (or just restored) parameters
             save_checkpoint(run_dir, offset + int(step), params, ckpt_config)
 
+    guard = InterruptGuard(save_policy, policy_path, offset, resume_dir=run_dir)
+
     logger.say(
         f"training on {device_count(cfg)} {jax.default_backend()} device(s), {p.num_envs} envs, "
         f"{num_timesteps:,} steps ({num_evals} evaluations); compiling (a minute or more on a CPU)..."
     )
     try:
-        with clock, jax.default_matmul_precision("highest"):
+        with clock, guard, jax.default_matmul_precision("highest"):
             make_policy, params, metrics = ppo.train(
                 environment=env,
                 num_timesteps=num_timesteps,
@@ -481,7 +597,7 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
                 log_training_metrics=cfg.progress_lines > 0,
                 training_metrics_steps=max(1, math.ceil(num_timesteps / max(cfg.progress_lines, 1))),
                 progress_fn=logger.progress,
-                policy_params_fn=on_params,
+                policy_params_fn=guard.track(on_params),
                 restore_params=resume.params if resume else None,
             )
     finally:
