@@ -144,8 +144,13 @@ class LandingEnv(base.Env):
         finite = P.is_finite(data)
         obs = self._observation(data, task)
         finite &= jnp.all(jnp.isfinite(obs))
-        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state)
-        obs = jnp.where(finite, obs, state.obs)
+        # Roll a broken step back: physics, observation and controller integrators keep the
+        # last finite values (the episode ends below), so no NaN reaches PPO or the metrics.
+        keep = lambda new, old: jnp.where(finite, new, old)
+        data = jax.tree.map(keep, data, state.pipeline_state)
+        ctrl = jax.tree.map(keep, ctrl, state.info["controller"])
+        contact_steps = keep(contact_steps, state.info["inner_contact_steps"])
+        obs = keep(obs, state.obs)
 
         collided = jnp.any(collided) & finite
         landed = (jnp.max(contact_hist) >= cfg.landing_steps * cfg.control_steps) & ~collided & finite
@@ -172,7 +177,7 @@ class LandingEnv(base.Env):
             "nonfinite": f32(~finite),
             "timed_out": f32((policy_step >= cfg.episode_length) & ~terminated),
             "time_to_land": f32(landed) * policy_step * self.dt,
-            "touchdown_offset": f32(landed) * jnp.linalg.norm((target_pos - drone_pos)[:2]),
+            "touchdown_offset": jnp.where(landed, jnp.linalg.norm((target_pos - drone_pos)[:2]), 0.0),
             **{f"reward/{k}": v for k, v in terms.items()},
         }
         info = {
