@@ -230,13 +230,19 @@ def train_main(argv) -> int:
 def eval_main(argv) -> int:
     """eval.py: 0 when done, 2 for a bad command line or policy file, 130 after Ctrl-C."""
     try:
+        if _given(list(argv), "--video"):  # MuJoCo reads MUJOCO_GL when first imported
+            from mjx_landing import video
+
+            video.choose_gl_backend()
         from mjx_landing import evaluation, inference
 
         try:
             cfg = parse(evaluation.EvalConfig, argv, "eval.py")
         except ValueError as e:
             return fail(str(e))
-        for path, is_dir, flag in ((cfg.json, False, "--json"), (cfg.plots, True, "--plots")):
+        for path, is_dir, flag in ((cfg.json, False, "--json"), (cfg.plots, True, "--plots"),
+                                   (cfg.video, False, "--video"),
+                                   (cfg.grid is not None and cfg.grid_out + ".json", False, "--grid-out")):
             why = writable_output(path, is_dir) if path else None
             if why:
                 return fail(f"{flag}: {why}")
