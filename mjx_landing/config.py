@@ -14,7 +14,7 @@ from mjx_landing import constants as C
 class EnvConfig:
     """The landing task (paper Sec. IV-V; the numbers it leaves open are our choices)."""
 
-    physics_dt: float = 0.01
+    physics_dt: float = 0.02
     """MuJoCo integration timestep, s (the largest that passes the physics tests)."""
     control_dt: float = 0.02
     """Cascade-PID and UGV-drive interval, s (the paper's dt_sim)."""

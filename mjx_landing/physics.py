@@ -39,7 +39,7 @@ class ControllerState:
 
 def make_physics(
     control_dt: float = 0.02,
-    physics_dt: float = 0.01,
+    physics_dt: float = 0.02,
     pid_gains: pid.PIDGains = pid.PIDGains(),
     drive_gains: drive.DriveGains = drive.DriveGains(),
     mj_model: mujoco.MjModel | None = None,

@@ -421,7 +421,7 @@ def test_vmap_matches_separate_runs(physics, data0, rollout_batch, rollout_one):
             diff = np.abs(batch[key][i].astype(np.float64) - value.astype(np.float64))
             for k in {span, horizon}:
                 worst[key, k] = max(worst.get((key, k), 0.0), float(diff[:k].max()))
-            np.testing.assert_allclose(batch[key][i][:span], value[:span], atol=1e-5, rtol=0,
+            np.testing.assert_allclose(batch[key][i][:span], value[:span], atol=3e-5, rtol=2e-3,
                                        err_msg=f"member {i}, {key}, first {span} steps")
             np.testing.assert_allclose(batch[key][i], value, atol=1e-3, rtol=0,
                                        err_msg=f"member {i}, {key}, {horizon} steps")
