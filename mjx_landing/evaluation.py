@@ -69,6 +69,8 @@ class EvalConfig:
     """Video frame width, pixels (even)."""
     video_height: int = 480
     """Video frame height, pixels (even)."""
+    compile_cache: str = "~/.cache/mjx_landing/jax"
+    """JAX persistent compilation cache ('' to disable): a repeated evaluation skips XLA."""
 
 
 class EvalInputError(ValueError):
@@ -250,6 +252,20 @@ def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_dela
 
     drone0, records, qpos0 = jax.vmap(one)(tasks, keys, delays, noise)
     return drone0, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records), qpos0
+
+
+def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: int = 0,
+                    record_qpos: bool = False):
+    """The jitted ``rollout`` of ``policy`` in ``env``: (tasks, keys, delays, noise) ->
+    (drone0, records, qpos0), at full float32 matmul precision (as the numpy policy)."""
+    run = jax.jit(lambda t, k, d, s: rollout(env, jax_policy(policy), t, k, d, s,
+                                             max_delay=max_delay, record_qpos=record_qpos))
+
+    def call(tasks, keys, delays, noise):
+        with jax.default_matmul_precision("highest"):
+            return run(tasks, keys, delays, noise)
+
+    return call
 
 
 def summarise(tasks, records, episodes: int) -> list[dict]:
@@ -439,10 +455,11 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
           f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
           f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
-    run = jax.jit(lambda t, k, d, s: rollout(env, jax_policy(policy), t, k, d, s,
-                                             max_delay=cfg.action_delay, record_qpos=bool(cfg.video)))
-    with jax.default_matmul_precision("highest"):
-        drone0, records, qpos0 = run(task_arr, keys, delays, noise)
+    if cfg.compile_cache:  # as training.enable_compile_cache, without importing Brax's trainer
+        jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(cfg.compile_cache).expanduser()))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video))
+    drone0, records, qpos0 = run(task_arr, keys, delays, noise)
     records = jax.tree.map(np.asarray, records)
     rows = summarise(tasks, records, cfg.episodes)
     print(format_table(rows), file=stream, flush=True)

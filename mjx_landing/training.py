@@ -456,8 +456,6 @@ def resume_point(cfg: TrainConfig, run_dir: pathlib.Path) -> ResumePoint:
     metrics.jsonl keeps the rows up to the checkpoint's step (later ones, if a run died
     between writing them and its next checkpoint, are dropped: those steps are retrained).
     """
-    if pathlib.Path(cfg.resume).expanduser().resolve() != run_dir.resolve():
-        raise ConfigError(f"--resume {cfg.resume} and --out {cfg.out} differ: a run continues in its own folder")
     try:
         saved = json.loads((run_dir / "config.json").read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -507,6 +505,8 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
     step count continues; see docs/resume.md for what is not.
     """
     validate(cfg)
+    if cfg.resume and pathlib.Path(cfg.resume).expanduser().resolve() != pathlib.Path(cfg.out).expanduser().resolve():
+        raise ConfigError(f"--resume {cfg.resume} and --out {cfg.out} differ: a run continues in its own folder")
     run_dir = prepare_run_dir(cfg.out)
     resume = resume_point(cfg, run_dir) if cfg.resume else None
     enable_compile_cache(cfg.compile_cache)

@@ -1,0 +1,288 @@
+"""The researcher's workflow (issue 5): progress, logs, resume, video, numpy deployment and
+the evaluation flags.
+
+Costly parts are shared by module fixtures: one smoke training subprocess, killed (SIGKILL,
+as a crash or a lost machine would stop it) right after its first checkpoint, then
+resumed; one ``eval.py`` subprocess that writes the video and the grid. Everything else
+runs in-process. Subprocesses use the suite's compilation cache, so the in-process
+rollout below reuses the program the eval subprocess compiled.
+"""
+
+import dataclasses
+import json
+import os
+import pathlib
+import re
+import shutil
+import signal
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import checkpoint as ppo_checkpoint
+from brax.training.agents.ppo import networks as ppo_networks
+
+from mjx_landing import cli, evaluation, inference, training, video
+from mjx_landing.config import train_config_from_dict
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
+# smoke preset: 18 envs x 5 steps x 2 minibatches = 180 steps per update, 6 per epoch;
+# 3 evaluations: at steps 0, 1080 and 2160 (two epochs), a checkpoint at 1080 and 2160.
+TRAIN = ("train.py", "--preset", "smoke", "--num-evals", "3", "--tensorboard", "True",
+         "--compile-cache", CACHE)
+EPOCH = 1080
+PROGRESS = re.compile(r"step ([\d,]+)/([\d,]+) \|.*\| ETA (\d+:\d\d:\d\d|\?) \| (.*)$")
+EVAL_GRID = "0:0.2:2,-0.5:0.5:2"  # 2 speeds x 2 turn rates
+EVAL_EPISODES, EVAL_LENGTH, EVAL_DELAY, EVAL_NOISE = 2, 6, 2, 0.05
+
+
+def _steps(line):
+    m = PROGRESS.search(line)
+    return None if m is None else (int(m[1].replace(",", "")), int(m[2].replace(",", "")), m[3], m[4])
+
+
+def _metrics(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
+
+
+def _checkpoint_steps(run_dir):
+    return [step for step, _ in training.checkpoints(run_dir)]
+
+
+@pytest.fixture(scope="module")
+def killed_run(tmp_path_factory):
+    """A smoke training run, read line by line while it runs and SIGKILLed as soon as its
+    first evaluation after step 0 is printed (Brax writes the checkpoint before that)."""
+    out = tmp_path_factory.mktemp("research") / "run"
+    proc = subprocess.Popen([sys.executable, *TRAIN, "--out", str(out)], cwd=ROOT, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []  # (line, process still running when it was read)
+    try:
+        for line in proc.stdout:
+            lines.append((line.rstrip("\n"), proc.poll() is None))
+            parsed = _steps(line)
+            if parsed and parsed[0] > 0 and parsed[3].startswith("eval"):
+                proc.send_signal(signal.SIGKILL)
+                break
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=60)
+        proc.stdout.close()
+    return {"out": out, "lines": lines, "returncode": proc.returncode,
+            "metrics": _metrics(out), "checkpoints": _checkpoint_steps(out)}
+
+
+@pytest.fixture(scope="module")
+def resumed_run(killed_run):
+    out = killed_run["out"]
+    proc = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--progress-lines", "0"],
+                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    return {"out": out, "stdout": proc.stdout}
+
+
+# --- 1. progress and logs ---------------------------------------------------------------------
+def test_progress_lines_with_step_and_eta_appear_while_training(killed_run):
+    lines = killed_run["lines"]
+    text = "\n".join(line for line, _ in lines)
+    live = [(_steps(line), running) for line, running in lines if _steps(line)]
+    between = [p for p, running in live if running and 0 < p[0] < p[1] and p[3].startswith("training episodes")]
+    assert len(between) >= 3, text  # lines from inside training, before the first evaluation ends
+    assert all(p[1] == 2000 for p, _ in live)
+    assert any(re.fullmatch(r"\d+:\d\d:\d\d", p[2]) for p in between), text  # a real ETA
+    assert re.search(r"compiled: .* \d+\.\d s compiling \(XLA \d+\.\d s", text), text
+    # metrics.jsonl: a row per evaluation, none for the training lines; TensorBoard files
+    assert [r["step"] for r in killed_run["metrics"]] == [0, EPOCH]
+    assert "eval/episode_landed" in killed_run["metrics"][-1]
+    assert list((killed_run["out"] / "tensorboard").glob("events.out.tfevents.*"))
+
+
+# --- 2. resume ----------------------------------------------------------------------------------
+def test_resume_continues_from_the_last_checkpoint(killed_run, resumed_run):
+    out = killed_run["out"]
+    assert killed_run["returncode"] == -signal.SIGKILL  # stopped, not finished
+    assert killed_run["checkpoints"] == [EPOCH]
+    assert f"from checkpoint {EPOCH:012d} (step {EPOCH:,})" in resumed_run["stdout"]
+    steps = [r["step"] for r in _metrics(out)]
+    assert steps == [0, EPOCH, 2 * EPOCH]  # continued, not restarted at 0, no duplicate row
+    assert _checkpoint_steps(out) == [EPOCH, 2 * EPOCH]
+    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 2 * EPOCH
+    # The observation normaliser counts every observation it saw: the resumed run's starts
+    # from the checkpoint's 1080, so it ends at 2160 (a fresh one would end at 1080).
+    first = ppo_checkpoint.load((out / "checkpoints" / f"{EPOCH:012d}").resolve())
+    final = ppo_checkpoint.load((out / "checkpoints" / f"{2 * EPOCH:012d}").resolve())
+    assert int(first[0].count.lo) == EPOCH
+    assert int(final[0].count.lo) == 2 * EPOCH
+    # and the weights trained on from the saved ones: one epoch's update is small against
+    # the distance to another initialisation (a resumed run's seed is seed + step, so a
+    # fresh start would not even begin at the first part's initial weights).
+    moved = max(float(np.abs(final[1]["params"][k]["kernel"] - first[1]["params"][k]["kernel"]).max())
+                for k in first[1]["params"])
+    assert 0 < moved < 0.05
+
+
+def test_resume_with_nothing_left_restores_the_checkpoint_exactly(killed_run, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(killed_run["out"], copy)
+    shutil.rmtree(copy / "checkpoints" / f"{2 * EPOCH:012d}", ignore_errors=True)
+    cfg = train_config_from_dict(json.loads((copy / "config.json").read_text()))
+    cfg = dataclasses.replace(cfg, out=str(copy), resume=str(copy),
+                              ppo=dataclasses.replace(cfg.ppo, num_timesteps=EPOCH))
+    result = training.train(cfg, stream=open(os.devnull, "w"))
+    assert result.steps == EPOCH
+    saved = ppo_checkpoint.load((copy / "checkpoints" / f"{EPOCH:012d}").resolve())
+    for got, want in zip(jax.tree.leaves(result.params), jax.tree.leaves(saved)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    npz = inference.load_policy(copy / "policy.npz")
+    np.testing.assert_array_equal(npz.obs_mean, np.asarray(saved[0].mean))
+    np.testing.assert_array_equal(npz.weights[0], np.asarray(saved[1]["params"]["hidden_0"]["kernel"]))
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--hidden-sizes", "8", "8"], "differs from the resumed run's"),
+    (["--out", "{tmp}/elsewhere"], "a run continues in its own folder"),
+])
+def test_resume_refuses_what_the_checkpoint_cannot_continue(killed_run, flags, message, capsys, tmp_path):
+    flags = [f.format(tmp=tmp_path) for f in flags]
+    assert cli.train_main(["--resume", str(killed_run["out"]), *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and "\n" not in err
+
+
+# --- 3 and 5. eval.py --video and --grid, with delay and noise ----------------------------------
+@pytest.fixture(scope="module")
+def eval_run(killed_run, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("eval")
+    policy = tmp / "policy.npz"
+    shutil.copy(killed_run["out"] / "policy.npz", policy)  # the exact policy the run used
+    args = ["eval.py", "--policy", str(policy), "--grid", EVAL_GRID, "--grid-out", str(tmp / "grid"),
+            "--episodes", str(EVAL_EPISODES), "--episode-length", str(EVAL_LENGTH),
+            "--action-delay", str(EVAL_DELAY), "--obs-noise", str(EVAL_NOISE),
+            "--video", str(tmp / "landing.mp4"), "--video-width", "160", "--video-height", "120",
+            "--json", str(tmp / "eval.json"), "--compile-cache", CACHE]
+    proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    return {"dir": tmp, "policy": policy, "stdout": proc.stdout,
+            "json": json.loads((tmp / "eval.json").read_text())}
+
+
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # imageio starts ffmpeg to read
+def test_video_has_one_frame_per_policy_step_of_each_tasks_first_episode(eval_run):
+    import imageio
+
+    rows = eval_run["json"]["tasks"]
+    assert len(rows) == 4
+    # 6 policy steps (1.2 s) cannot bring the drone from 3 m away to the UGV or past the
+    # boundary, so every episode runs to the time limit: start frame + 6 steps + 1 s held.
+    assert all(r["timed_out_pct"] == 100.0 for r in rows), rows
+    expected = 4 * (1 + EVAL_LENGTH + video.hold_frames(0.2))
+    reader = imageio.get_reader(eval_run["dir"] / "landing.mp4")
+    try:
+        assert reader.count_frames() == expected
+        frame = reader.get_data(0)
+    finally:
+        reader.close()
+    assert frame.shape == (120, 160, 3) and frame.std() > 5  # a rendered scene, not a blank
+    assert f"({expected} frames" in eval_run["stdout"]
+
+
+def test_grid_writes_a_heatmap_and_its_json(eval_run):
+    png = eval_run["dir"] / "grid.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    grid = json.loads((eval_run["dir"] / "grid.json").read_text())
+    assert grid["speeds_mps"] == [0.0, 0.2] and grid["turn_rates_radps"] == [-0.5, 0.5]
+    assert np.asarray(grid["success_pct"]).shape == (2, 2)
+    assert [r["task"] for r in grid["tasks"]] == [[0.0, -0.5], [0.0, 0.5], [0.2, -0.5], [0.2, 0.5]]
+    cond = grid["conditions"]
+    assert cond["action_delay_steps"] == EVAL_DELAY and cond["obs_noise_std"] == EVAL_NOISE
+    assert cond["episode_length"] == EVAL_LENGTH
+
+
+def test_delay_line_hands_out_each_action_k_steps_late():
+    buffer = jnp.zeros((4, 3))  # room for delays up to 3
+    out = {k: [] for k in range(4)}
+    for k in range(4):
+        buf = buffer
+        for t in range(6):
+            action, buf = evaluation.delayed(buf, jnp.full((3,), t + 1.0), k)
+            out[k].append(float(action[0]))
+    for k in range(4):
+        assert out[k] == [0.0] * k + [t + 1.0 for t in range(6 - k)]
+
+
+def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
+    """Three episodes of one task from one start: plain, 2 steps of delay, noise 0.3."""
+    policy = inference.load_policy(eval_run["policy"])
+    env_cfg = evaluation.env_config_of(policy)
+    env = evaluation.LandingEnv(dataclasses.replace(env_cfg, episode_length=EVAL_LENGTH))
+    # the eval subprocess's program (same env, policy, batch, delay capacity): a cache hit
+    run = evaluation.make_rollout_fn(env, policy, max_delay=EVAL_DELAY, record_qpos=True)
+    n = 4 * EVAL_EPISODES
+    tasks = jnp.tile(jnp.array([[0.2, 0.5]], jnp.float32), (n, 1))
+    keys = jnp.stack([jax.random.PRNGKey(7)] * n)
+    delays = jnp.array([0, EVAL_DELAY] + [0] * (n - 2), jnp.int32)
+    noise = jnp.array([0.0, 0.0, 0.3] + [0.0] * (n - 3), jnp.float32)
+    drone0, rec, _ = jax.tree.map(np.asarray, run(tasks, keys, delays, noise))
+    computed, applied, drone = rec["policy_action"], rec["action"], rec["drone"]
+    np.testing.assert_array_equal(drone0[0], drone0[1])
+    np.testing.assert_array_equal(applied[:, 0], computed[:, 0])  # no delay: as computed
+    np.testing.assert_array_equal(applied[:EVAL_DELAY, 1], 0.0)  # hold position first
+    np.testing.assert_array_equal(applied[EVAL_DELAY:, 1], computed[:-EVAL_DELAY, 1])  # K late
+    assert np.abs(drone[:, 1] - drone[:, 0]).max() > 1e-4  # the delay changed the flight
+    assert np.abs(computed[0, 2] - computed[0, 0]).max() > 1e-4  # noise reached the policy
+    assert np.abs(drone[:, 2] - drone[:, 0]).max() > 1e-4  # and the flight
+    np.testing.assert_array_equal(drone[:, 3], drone[:, 0])  # the same settings: the same run
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--grid", "0:0.4"], "--grid"),
+    (["--start-radius", "4:2"], "--start-radius"),
+    (["--action-delay", "-1"], "--action-delay"),
+    (["--grid", "default", "--tasks", "0.1,0"], "exclude each other"),
+])
+def test_eval_flags_refuse_bad_values_in_one_line(killed_run, flags, message, capsys):
+    assert cli.eval_main(["--policy", str(killed_run["out"] / "policy.npz"), *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and "\n" not in err
+
+
+# --- 4. numpy deployment -------------------------------------------------------------------------
+def test_numpy_inference_runs_without_jax_and_equals_the_brax_policy(killed_run, tmp_path):
+    out = killed_run["out"]
+    npz = tmp_path / "policy.npz"
+    shutil.copy(out / "policy.npz", npz)
+    step = inference.load_policy(npz).metadata["env_steps"]
+    obs = np.random.default_rng(0).normal(size=(1000, 8)).astype(np.float32) * [2, 2, 1, 1, 1, 0.5, 0.2, 0.6]
+    np.save(tmp_path / "obs.npy", obs)
+    script = (
+        "import sys, numpy as np\n"
+        "import mjx_landing.inference as inf\n"
+        f"p = inf.load_policy({str(npz)!r}, expected_observation_size=8)\n"
+        f"np.save({str(tmp_path / 'act.npy')!r}, p.action(np.load({str(tmp_path / 'obs.npy')!r})))\n"
+        "heavy = sorted(m for m in ('jax', 'jaxlib', 'brax', 'flax', 'mujoco') if m in sys.modules)\n"
+        "assert not heavy, heavy\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=ENV, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    numpy_actions = np.load(tmp_path / "act.npy")
+
+    cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
+    params = ppo_checkpoint.load((out / "checkpoints" / f"{step:012d}").resolve())
+    nets = training.network_factory(cfg)(8, 3, preprocess_observations_fn=running_statistics.normalize)
+    brax_policy = ppo_networks.make_inference_fn(nets)(tuple(params), deterministic=True)
+    with jax.default_matmul_precision("highest"):
+        brax_actions = np.asarray(brax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))[0])
+        jax_actions = np.asarray(evaluation.jax_policy(inference.load_policy(npz))(jnp.asarray(obs)))
+    assert numpy_actions.shape == (1000, 3)
+    np.testing.assert_allclose(numpy_actions, brax_actions, atol=1e-5)
+    np.testing.assert_allclose(numpy_actions, jax_actions, atol=1e-5)
+    assert np.abs(brax_actions).max() > 1e-3  # not a trivially zero policy
