@@ -183,7 +183,8 @@ def _resumed_defaults(run_dir: str) -> TrainConfig:
 
 
 def _interrupted(what: str) -> int:
-    print(f"interrupted {what}", file=sys.stderr, flush=True)
+    """Ctrl-C outside the training loop: one line on stderr, exit status 130."""
+    print("interrupted" + ("" if what.startswith((";", ":")) else " ") + what, file=sys.stderr, flush=True)
     return INTERRUPTED
 
 
@@ -222,8 +223,8 @@ def train_main(argv) -> int:
     except training.TrainingInterrupted as e:
         print(str(e), file=sys.stderr, flush=True)
         return INTERRUPTED
-    except KeyboardInterrupt:
-        return _interrupted("before training started; nothing saved")
+    except KeyboardInterrupt:  # while setting up or finishing: every file written is complete
+        return _interrupted("outside the training loop; the files written so far are complete")
     return 0
 
 
