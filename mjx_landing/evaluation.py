@@ -235,8 +235,10 @@ def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_dela
                 "ugv": ugv,
                 "ugv_motion": P.ugv_motion(env.physics, data),
                 "done": nxt.done,
-                **{k: nxt.metrics[k] for k in ("landed", "collided", "out_of_bounds", "nonfinite",
-                                               "time_to_land", "touchdown_offset")},
+                # Counted on the ending step only: a finished episode stays frozen.
+                **{k: jnp.where(done, 0.0, nxt.metrics[k])
+                   for k in ("landed", "collided", "out_of_bounds", "nonfinite",
+                             "time_to_land", "touchdown_offset")},
                 "reward": jnp.where(done, 0.0, nxt.reward),
                 "policy_action": computed,
                 "action": action,

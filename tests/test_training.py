@@ -101,3 +101,23 @@ def test_eval_prints_the_table_and_writes_json(smoke_run, tmp_path):
     for r in rows:
         total = r["success_pct"] + r["collided_pct"] + r["out_of_bounds_pct"] + r["timed_out_pct"]
         assert total == pytest.approx(100.0 - r["nonfinite_pct"])
+
+
+def test_eval_summary_counts_a_landing_once():
+    """A drone started 3 cm over the parked pad and pushed down lands within a second."""
+    import math
+
+    from mjx_landing.config import EnvConfig
+    from mjx_landing.env import LandingEnv
+
+    env = LandingEnv(EnvConfig(episode_length=12, start_radius=0.03, start_elevation=math.pi / 2,
+                               start_deviation=0.0, tasks=((0.0, 0.0),)))
+    down = lambda obs: jnp.array([0.0, 0.0, -1.0])
+    tasks = jnp.zeros((2, 2))
+    _, records, _ = jax.jit(lambda t, k: evaluation.rollout(env, down, t, k))(
+        tasks, jax.random.split(jax.random.PRNGKey(0), 2)
+    )
+    (row,) = evaluation.summarise([(0.0, 0.0)], jax.tree.map(np.asarray, records), episodes=2)
+    assert row["success_pct"] == 100.0
+    assert 0.4 <= row["time_to_land_s"] <= 1.2  # t_land = 0.4 s plus the short descent
+    assert row["touchdown_offset_m"] < 0.05
