@@ -41,7 +41,7 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
     for ax, key, label in ((ax_r, REWARD_KEY, "episode reward"), (ax_s, SUCCESS_KEY, "success rate")):
         curves = [read_curve(pathlib.Path(d), key) for d in run_dirs]
         grid, mean, std = mean_std_on_grid(curves)
-        ax.plot(grid / 1e6, mean, color="tab:blue", label=f"mean of {len(curves)} seeds")
+        ax.plot(grid / 1e6, mean, color="tab:blue", label=f"mean of {len(curves)} seed{'s' if len(curves) > 1 else ''}")
         ax.fill_between(grid / 1e6, mean - std, mean + std, color="tab:blue", alpha=0.25, label="+- std")
         ax.set_xlabel("env steps (millions)")
         ax.set_ylabel(label)
