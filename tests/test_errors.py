@@ -1,0 +1,192 @@
+"""Nothing cryptic: bad input ends in one line on stderr and exit status 2, with no
+traceback and nothing compiled. (Ctrl-C and kill -9 during training: test_robustness.py.)
+
+Bad command lines are checked in-process through ``cli.train_main`` / ``cli.eval_main``
+(the functions train.py and eval.py exit with), with the environment and the rollout
+replaced by tripwires: validation must fail before anything is built or compiled. A few
+subprocesses check what only a real process shows: exit status, stderr, signals.
+"""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mjx_landing import cli, evaluation, export, inference
+from mjx_landing import env as landing_env
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+BOX = set("╭╮╰╯│─")
+
+
+class Tripwire(Exception):
+    pass
+
+
+def _trip(*args, **kwargs):
+    raise Tripwire("validation passed: the run went on to build the environment / compile")
+
+
+def assert_one_error_line(rc, err, fragment):
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
+    assert lines[0].startswith("error: "), lines[0]
+    assert fragment in lines[0], lines[0]
+    assert "Traceback" not in err and not BOX & set(err), err
+
+
+# --- Bad command lines, in-process ----------------------------------------------------------
+@pytest.fixture
+def no_build(monkeypatch):
+    """Building the environment or rolling out a policy fails the test."""
+    monkeypatch.setattr(landing_env, "LandingEnv", _trip)
+    for name in ("LandingEnv", "StartRangeEnv", "rollout", "make_rollout_fn"):
+        if hasattr(evaluation, name):
+            monkeypatch.setattr(evaluation, name, _trip)
+
+
+def _not_a_folder(tmp_path):
+    (tmp_path / "file").write_text("a file, not a folder")
+    return str(tmp_path / "file" / "run")
+
+
+TRAIN_CASES = {
+    "zero envs": (["--num-envs", "0"], "--num-envs must be positive, got 0"),
+    "negative envs": (["--num-envs", "-5"], "--num-envs must be positive, got -5"),
+    "not a number": (["--num-envs", "abc"], "--num-envs: invalid value 'abc' (expected INT)"),
+    "no value": (["--seed"], "--seed expects a value"),
+    "float for int": (["--num-evals", "2.5"], "--num-evals: invalid value '2.5'"),
+    "batch does not divide envs": (["--num-envs", "16", "--batch-size", "7", "--num-minibatches", "1"],
+                                   "must be a multiple of --num-envs 16"),
+    "more devices than visible": (["--devices", "99"], "--devices 99 asked for, but only"),
+    "unknown preset": (["--preset", "fast"], "unknown --preset 'fast'; choose from default, paper, smoke"),
+    "preset without a name": (["--preset"], "--preset expects a value"),
+    "unknown flag": (["--num-env", "8"], "unrecognized argument(s): --num-env 8"),
+    "bad bool": (["--normalize-observations", "maybe"], "invalid choice 'maybe'; choose from True, False"),
+    "odd task list": (["--tasks", "0.1", "0.2", "0.3"], "--tasks: invalid value '0.1 0.2 0.3'"),
+    "no tasks": (["--tasks"], "--tasks holds no task"),
+    "bad dt": (["--physics-dt", "0.03"], "--physics-dt 0.03 must divide --control-dt 0.02"),
+    "zero hidden": (["--hidden-sizes", "0", "8"], "--hidden-sizes must be positive"),
+    "bad activation": (["--activation", "gelu"], "--activation must be relu, tanh or swish"),
+}
+
+
+@pytest.mark.parametrize("argv, fragment", TRAIN_CASES.values(), ids=TRAIN_CASES.keys())
+def test_bad_train_command_line(argv, fragment, tmp_path, capsys, no_build):
+    rc = cli.train_main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    assert_one_error_line(rc, capsys.readouterr().err, fragment)
+
+
+def test_output_folder_that_cannot_be_written(tmp_path, capsys, no_build):
+    rc = cli.train_main(["--out", _not_a_folder(tmp_path), "--compile-cache", ""])
+    assert_one_error_line(rc, capsys.readouterr().err, "cannot write to output folder")
+
+
+def test_help_prints_everything_and_exits_0(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.train_main(["--preset", "smoke", "--help"])
+    assert exit_.value.code in (0, None)
+    out = capsys.readouterr().out
+    for flag in ("--preset", "--num-envs", "--batch-size", "--episode-length", "--out", "--seed"):
+        assert flag in out
+    assert "(now: smoke)" in out
+
+
+@pytest.fixture(scope="module")
+def policy_files(tmp_path_factory):
+    """A valid policy.npz and broken variants of it."""
+    d = tmp_path_factory.mktemp("policies")
+
+    class Normaliser:
+        def __init__(self, n):
+            self.mean, self.std = np.zeros(n), np.ones(n)
+
+    def write(path, obs_size):
+        rng = np.random.default_rng(0)
+        sizes = [obs_size, 8, 6]
+        layers = {f"hidden_{i}": {"kernel": rng.normal(size=(a, b)), "bias": np.zeros(b)}
+                  for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:]))}
+        meta = {"activation": "relu", "action_size": 3, "action_limit": 0.2}
+        export.save_policy(path, Normaliser(obs_size), {"params": layers}, meta)
+
+    write(d / "good.npz", 8)
+    write(d / "obs9.npz", 9)
+    raw = (d / "good.npz").read_bytes()
+    (d / "truncated.npz").write_bytes(raw[: len(raw) // 2])
+    (d / "text.npz").write_text("not an archive\n")
+    np.save(d / "array.npy", np.zeros(8))
+    np.savez(d / "foreign.npz", weights=np.zeros(3))
+    return d
+
+
+EVAL_CASES = {
+    "missing": (["--policy", "{d}/nope.npz"], "policy file not found"),
+    "truncated": (["--policy", "{d}/truncated.npz"], "is not a readable npz policy file (truncated"),
+    "not an npz": (["--policy", "{d}/text.npz"], "is not a readable npz policy file"),
+    "a bare npy": (["--policy", "{d}/array.npy"], "a single .npy array"),
+    "another npz": (["--policy", "{d}/foreign.npz"], "missing entry 'metadata'"),
+    "other observation size": (["--policy", "{d}/obs9.npz"], "policy takes 9 observations, the environment gives 8"),
+    "task without turn rate": (["--tasks", "0.1"], "malformed task '0.1' in --tasks"),
+    "task not numbers": (["--tasks", "0.1,0;fast,slow"], "malformed task 'fast,slow'"),
+    "task with three numbers": (["--tasks", "0.1,0,3"], "malformed task '0.1,0,3'"),
+    "task not finite": (["--tasks", "nan,0"], "is not finite"),
+    "no task": (["--tasks", ";"], "--tasks holds no task"),
+    "zero episodes": (["--episodes", "0"], "--episodes must be positive"),
+    "episodes not a number": (["--episodes", "many"], "--episodes: invalid value 'many'"),
+    "unknown flag": (["--polcy", "x.npz"], "unrecognized argument(s): --polcy x.npz"),
+}
+
+
+@pytest.mark.parametrize("argv, fragment", EVAL_CASES.values(), ids=EVAL_CASES.keys())
+def test_bad_eval_command_line(argv, fragment, policy_files, capsys, no_build):
+    argv = [a.format(d=policy_files) for a in argv]
+    if "--policy" not in argv:
+        argv += ["--policy", str(policy_files / "good.npz")]
+    rc = cli.eval_main(argv)
+    assert_one_error_line(rc, capsys.readouterr().err, fragment)
+
+
+def test_eval_json_that_cannot_be_written(policy_files, tmp_path, capsys, no_build):
+    rc = cli.eval_main(["--policy", str(policy_files / "good.npz"), "--json",
+                        str(pathlib.Path(_not_a_folder(tmp_path)) / "eval.json")])
+    assert_one_error_line(rc, capsys.readouterr().err, "--json: cannot write to")
+
+
+def test_a_good_policy_file_loads(policy_files):
+    assert inference.load_policy(policy_files / "good.npz", expected_observation_size=8).action(np.zeros(8)).shape == (3,)
+
+
+# --- The same as real processes -------------------------------------------------------------
+def run_script(*args, env=None, timeout=300):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_train_py_type_error_is_one_line_status_2():
+    proc = run_script("train.py", "--num-envs", "abc")
+    assert_one_error_line(proc.returncode, proc.stderr, "--num-envs: invalid value 'abc'")
+
+
+def test_train_py_help_exits_0():
+    proc = run_script("train.py", "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert "--num-envs" in proc.stdout and "--preset" in proc.stdout and not proc.stderr.strip()
+
+
+def test_envs_that_two_devices_cannot_split(tmp_path):
+    flags = "--xla_force_host_platform_device_count=2"
+    proc = run_script("train.py", "--preset", "smoke", "--num-envs", "9", "--batch-size", "9",
+                      "--num-minibatches", "2", "--out", str(tmp_path / "run"),
+                      env={"XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"})
+    assert_one_error_line(proc.returncode, proc.stderr, "--num-envs 9 does not divide evenly over 2 devices")
+    assert not (tmp_path / "run").exists()  # failed before touching the output folder
+
+
+def test_eval_py_truncated_policy_is_one_line_status_2(policy_files):
+    proc = run_script("eval.py", "--policy", str(policy_files / "truncated.npz"))
+    assert_one_error_line(proc.returncode, proc.stderr, "is not a readable npz policy file")
