@@ -53,11 +53,11 @@ class PPOConfig:
 
     num_timesteps: int = 30_000_000
     """Environment (policy) steps to train for."""
-    num_envs: int = 4096
+    num_envs: int = 8192
     """Parallel environments (split evenly over the devices)."""
     unroll_length: int = 20
     """Policy steps per environment between updates."""
-    batch_size: int = 256
+    batch_size: int = 512
     """Trajectories of ``unroll_length`` per minibatch."""
     num_minibatches: int = 32
     """Minibatches per update; batch_size * num_minibatches must be a multiple of num_envs."""
