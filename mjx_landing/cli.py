@@ -196,14 +196,10 @@ def writable_output(path: str, is_dir: bool) -> str | None:
     folder = target if is_dir else target.parent
     if not is_dir and target.is_dir():
         return f"{target} is a folder"
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".write_test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        return f"cannot write to {folder}: {e.strerror or e}"
-    return None
+    from mjx_landing.export import writable_folder
+
+    problem = writable_folder(folder)
+    return f"cannot write to {folder}: {problem}" if problem else None
 
 
 def train_main(argv) -> int:

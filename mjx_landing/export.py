@@ -29,6 +29,19 @@ def policy_arrays(normalizer_params, policy_params) -> dict[str, np.ndarray]:
     return arrays
 
 
+def writable_folder(folder) -> str | None:
+    """Creates ``folder`` if needed and proves it writable: None, or why not (one line)."""
+    folder = pathlib.Path(folder).expanduser()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".write_test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as e:
+        return str(e.strerror or e)
+    return None
+
+
 def atomic_write(path: pathlib.Path, write) -> None:
     """Calls ``write(file)`` on a temporary file beside ``path``, then renames it into place."""
     path = pathlib.Path(path)

@@ -202,13 +202,9 @@ def validate(cfg: TrainConfig) -> None:
 def prepare_run_dir(out: str) -> pathlib.Path:
     """Creates the run folder and proves it writable, or raises ConfigError."""
     run_dir = pathlib.Path(out).expanduser()
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        probe = run_dir / ".write_test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        raise ConfigError(f"cannot write to output folder {run_dir}: {e.strerror or e}") from None
+    problem = export.writable_folder(run_dir)
+    if problem:
+        raise ConfigError(f"cannot write to output folder {run_dir}: {problem}")
     return run_dir
 
 
