@@ -11,6 +11,12 @@ Prints one JSON line per figure on stdout (progress and Brax's logging go to std
 - ``env_over_raw``: env physics steps/s / raw physics steps/s at the same batch.
 - ``train``: Brax PPO (``training.train``) env steps/s of the fastest (compiled) training
   epoch, and ``train_compile``: the time the other epochs took beyond it (compilation).
+- ``train_scaling`` (with ``--devices`` listing several counts): each count's ``train``
+  rate over that of the first count, at the same batch (e.g. ``--devices 1 2``: the
+  2-device speed-up).
+
+Every figure is measured for each ``--devices`` count in turn (default: all local
+devices), the batch split evenly over them.
 
 Vocabulary (SPEC.md "Performance vocabulary"): a physics step is one ``mjx.step`` of one
 environment, a control step 0.02 s (one PID evaluation and its physics steps), an env step
@@ -265,7 +271,7 @@ def ppo_batch(num_envs: int, preset_minibatches: int, unrolls_per_update: int) -
     return trajectories // minibatches, minibatches
 
 
-def bench_train(base_cfg, num_envs: int, args) -> dict:
+def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
     """Brax PPO env steps/s of the fastest training epoch and the compile time of the rest."""
     ppo_preset = base_cfg.ppo
     batch_size, minibatches = ppo_batch(num_envs, ppo_preset.num_minibatches, args.unrolls_per_update)
@@ -282,7 +288,7 @@ def bench_train(base_cfg, num_envs: int, args) -> dict:
                 num_eval_envs=args.eval_envs or ppo_preset.num_eval_envs,
             ),
             out=run_dir,
-            devices=args.devices,
+            devices=devices,
             compile_cache=args.compile_cache,
             seed=args.seed,
         )
@@ -363,9 +369,10 @@ def parse_args(argv=None):
                         help="PPO num_eval_envs (default: the preset's)")
     parser.add_argument("--preset", default="default", choices=sorted(config_lib.PRESETS),
                         help="config preset the env and PPO settings come from; default: %(default)s")
-    parser.add_argument("--devices", type=int, default=None,
-                        help="local devices to use (default: all); raw/env shard the batch over them, "
-                        "train passes it to training.train")
+    parser.add_argument("--devices", type=int, nargs="+", default=None,
+                        help="local device count(s) to measure, each in turn (default: all local "
+                        "devices); raw/env shard the batch over them, train passes it to "
+                        "training.train; several counts add train_scaling lines")
     parser.add_argument("--matmul-precision", default="highest",
                         choices=("default", "high", "highest"),
                         help="jax.default_matmul_precision for raw/env (training uses highest); "
@@ -381,8 +388,13 @@ def parse_args(argv=None):
             parser.error(f"--{name.replace('_', '-')} must be positive")
     if any(n < 1 for n in args.num_envs):
         parser.error("--num-envs must be positive")
-    if args.devices is not None and not 1 <= args.devices <= jax.local_device_count():
-        parser.error(f"--devices must be between 1 and {jax.local_device_count()}")
+    if args.devices is None:
+        args.devices = [jax.local_device_count()]
+    if not all(1 <= n <= jax.local_device_count() for n in args.devices):
+        parser.error(f"--devices must be between 1 and {jax.local_device_count()} "
+                     f"(the {jax.default_backend()} devices visible), got {' '.join(map(str, args.devices))}")
+    if len(set(args.devices)) != len(args.devices):
+        parser.error("--devices lists a count twice")
     return args
 
 
@@ -395,71 +407,88 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     base_cfg = config_lib.PRESETS[args.preset]
     env_cfg = training.resolve_env_config(base_cfg)
-    n_dev = args.devices or jax.local_device_count()
-    sharding = batch_sharding(n_dev)
-    report = Reporter(args.out, n_dev)
-    log(f"{n_dev} x {jax.devices()[0].device_kind} ({jax.default_backend()}), "
-        f"figures {args.figures}, num_envs {args.num_envs}")
+    report = Reporter(args.out, args.devices[0])
+    log(f"{' / '.join(map(str, args.devices))} x {jax.devices()[0].device_kind} "
+        f"({jax.default_backend()}), figures {args.figures}, num_envs {args.num_envs}")
     failures = 0
+    train_rates = {}  # (num_envs, devices) -> train env steps/s
 
-    for num_envs in args.num_envs:
-        rates = {}
-        for figure in args.figures:
-            extra_common = {}
-            if figure in ("raw", "env") and num_envs % n_dev:
-                report.emit(figure, num_envs, None, UNITS[figure],
-                            error=f"num_envs not divisible by {n_dev} devices")
-                failures += 1
-                continue
-            log(f"{figure} @ {num_envs} envs ...")
-            try:
-                if figure == "raw":
-                    with jax.default_matmul_precision(args.matmul_precision):
-                        res = bench_raw(env_cfg, num_envs, args.steps,
-                                        args.scan_length * env_cfg.control_steps
-                                        * round(env_cfg.control_dt / env_cfg.physics_dt), sharding)
-                    extra_common["matmul_precision"] = args.matmul_precision
-                elif figure == "env":
-                    with jax.default_matmul_precision(args.matmul_precision):
-                        res = bench_env(env_cfg, num_envs, args.steps, args.scan_length, sharding,
-                                        args.seed)
-                    extra_common["matmul_precision"] = args.matmul_precision
+    for n_dev in args.devices:
+        sharding = batch_sharding(n_dev)
+        report.devices_used = n_dev
+        for num_envs in args.num_envs:
+            rates = {}
+            for figure in args.figures:
+                extra_common = {}
+                if figure in ("raw", "env") and num_envs % n_dev:
+                    report.emit(figure, num_envs, None, UNITS[figure],
+                                error=f"num_envs not divisible by {n_dev} devices")
+                    failures += 1
+                    continue
+                log(f"{figure} @ {num_envs} envs on {n_dev} device(s) ...")
+                try:
+                    if figure == "raw":
+                        with jax.default_matmul_precision(args.matmul_precision):
+                            res = bench_raw(env_cfg, num_envs, args.steps,
+                                            args.scan_length * env_cfg.control_steps
+                                            * round(env_cfg.control_dt / env_cfg.physics_dt), sharding)
+                        extra_common["matmul_precision"] = args.matmul_precision
+                    elif figure == "env":
+                        with jax.default_matmul_precision(args.matmul_precision):
+                            res = bench_env(env_cfg, num_envs, args.steps, args.scan_length, sharding,
+                                            args.seed)
+                        extra_common["matmul_precision"] = args.matmul_precision
+                    else:
+                        res = bench_train(base_cfg, num_envs, args, n_dev)
+                        extra_common["matmul_precision"] = "highest"
+                except training.ConfigError as e:
+                    report.emit(figure, num_envs, None, UNITS[figure], error=str(e))
+                    failures += 1
+                    _free()
+                    continue
+                except Exception as e:  # noqa: BLE001 -- only out-of-memory is absorbed
+                    if not is_out_of_memory(e):
+                        raise
+                    log(f"{figure} @ {num_envs}: out of memory: {str(e).splitlines()[0][:300]}")
+                    report.emit(figure, num_envs, None, UNITS[figure], error="out of memory",
+                                detail=str(e).splitlines()[0][:300])
+                    failures += 1
+                    _free()
+                    continue
+                value, unit = res.pop("value"), res.pop("unit")
+                devices = res.pop("devices", None)
+                compile_s = res.get("compile_s")
+                report.emit(figure, num_envs, value, unit, devices=devices, **extra_common, **res)
+                rates[figure] = value
+                if figure == "train":
+                    train_rates[(num_envs, n_dev)] = value
+                    report.emit("train_compile", num_envs, compile_s, "s", devices=devices,
+                                method="sum over training epochs of (epoch wall time - fastest epoch)",
+                                first_epoch_compile_s=res["first_epoch_compile_s"],
+                                epoch_s=res["epoch_s"], steady_epoch_s=res["steady_epoch_s"])
+                _free()
+            if "raw" in args.figures and "env" in args.figures:
+                if "raw" in rates and "env" in rates:
+                    report.emit("env_over_raw", num_envs, rates["env"] / rates["raw"],
+                                "ratio of physics steps/s (env / raw)",
+                                env_physics_steps_per_s=rates["env"], raw_physics_steps_per_s=rates["raw"])
                 else:
-                    res = bench_train(base_cfg, num_envs, args)
-                    extra_common["matmul_precision"] = "highest"
-            except training.ConfigError as e:
-                report.emit(figure, num_envs, None, UNITS[figure], error=str(e))
-                failures += 1
-                _free()
-                continue
-            except Exception as e:  # noqa: BLE001 -- only out-of-memory is absorbed
-                if not is_out_of_memory(e):
-                    raise
-                log(f"{figure} @ {num_envs}: out of memory: {str(e).splitlines()[0][:300]}")
-                report.emit(figure, num_envs, None, UNITS[figure], error="out of memory",
-                            detail=str(e).splitlines()[0][:300])
-                failures += 1
-                _free()
-                continue
-            value, unit = res.pop("value"), res.pop("unit")
-            devices = res.pop("devices", None)
-            compile_s = res.get("compile_s")
-            report.emit(figure, num_envs, value, unit, devices=devices, **extra_common, **res)
-            rates[figure] = value
-            if figure == "train":
-                report.emit("train_compile", num_envs, compile_s, "s", devices=devices,
-                            method="sum over training epochs of (epoch wall time - fastest epoch)",
-                            first_epoch_compile_s=res["first_epoch_compile_s"],
-                            epoch_s=res["epoch_s"], steady_epoch_s=res["steady_epoch_s"])
-            _free()
-        if "raw" in args.figures and "env" in args.figures:
-            if "raw" in rates and "env" in rates:
-                report.emit("env_over_raw", num_envs, rates["env"] / rates["raw"],
-                            "ratio of physics steps/s (env / raw)",
-                            env_physics_steps_per_s=rates["env"], raw_physics_steps_per_s=rates["raw"])
-            else:
-                report.emit("env_over_raw", num_envs, None, "ratio of physics steps/s (env / raw)",
-                            error="raw or env figure missing")
+                    report.emit("env_over_raw", num_envs, None, "ratio of physics steps/s (env / raw)",
+                                error="raw or env figure missing")
+    if len(args.devices) > 1 and "train" in args.figures:
+        base = args.devices[0]
+        for num_envs in args.num_envs:
+            for n_dev in args.devices[1:]:
+                rate, ref = train_rates.get((num_envs, n_dev)), train_rates.get((num_envs, base))
+                extra = {"train_env_steps_per_s": rate, "reference_devices": base,
+                         "reference_train_env_steps_per_s": ref}
+                if rate is None or ref is None:
+                    report.emit("train_scaling", num_envs, None, f"x the {base}-device train rate",
+                                devices=n_dev, error="a train figure is missing", **extra)
+                    continue
+                report.emit("train_scaling", num_envs, rate / ref, f"x the {base}-device train rate",
+                            devices=n_dev, ideal=n_dev / base,
+                            efficiency=(rate / ref) / (n_dev / base), **extra)
     if failures:
         log(f"{failures} figure(s) failed; see their 'error' lines")
     return 0  # a figure that failed is reported in its line; the sweep itself completed

@@ -179,7 +179,9 @@ def _resumed_defaults(run_dir: str) -> TrainConfig:
         raise UsageError(f"--resume {run_dir}: no config.json there (not a run folder)") from None
     except (OSError, ValueError, TypeError) as e:
         raise UsageError(f"--resume {run_dir}: cannot read its config.json ({e})") from None
-    return dataclasses.replace(saved, out=run_dir, resume=run_dir)
+    # How the run was launched (hosts, process ids) is not part of it: give those again.
+    return dataclasses.replace(saved, out=run_dir, resume=run_dir, coordinator=None,
+                               num_processes=None, process_id=None, distributed=False)
 
 
 def _interrupted(what: str) -> int:

@@ -100,7 +100,21 @@ class TrainConfig:
     out: str = "runs/latest"
     """Run folder: config.json, metrics.jsonl, policy.npz, checkpoints/."""
     devices: int | None = None
-    """Local devices to train on (default: all)."""
+    """Local devices to train on, per process (default: all); the environments, and each
+    minibatch, are split evenly over the devices of every process."""
+    coordinator: str | None = None
+    """Multi-host: HOST:PORT where process 0 runs JAX's coordinator, the same on every
+    process; with --num-processes and --process-id, jax.distributed.initialize is called
+    before JAX starts."""
+    num_processes: int | None = None
+    """Multi-host: number of processes in the run (usually one per host)."""
+    process_id: int | None = None
+    """Multi-host: this process's index, 0 to num_processes - 1; only process 0 writes the
+    run folder (config.json, metrics.jsonl, policy.npz, checkpoints)."""
+    distributed: bool = False
+    """Multi-host: call jax.distributed.initialize() and let JAX detect what --coordinator,
+    --num-processes and --process-id leave unset (Slurm, Open MPI, TPU pods, or the
+    JAX_COORDINATOR_ADDRESS environment variable)."""
     tensorboard: bool = False
     """Also write TensorBoard event files to RUN_DIR/tensorboard (evaluation and training
     metrics, by env step)."""

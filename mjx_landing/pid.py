@@ -10,6 +10,7 @@ code differentiates Euler angles instead).
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 from brax import math as bmath
 from flax import struct
 
@@ -19,8 +20,11 @@ PWM2RPM_SCALE = 0.2685
 PWM2RPM_CONST = 4070.3
 MIN_PWM = 20000.0
 MAX_PWM = 65535.0
+# numpy, not jnp: an array made at import would start a JAX backend before
+# jax.distributed.initialize could run (multi-host training, training.init_distributed).
 # Columns: roll, pitch, yaw torque (PWM units); rows: rotors in constants.ROTOR_POSITIONS order.
-MIXER = jnp.array([[-0.5, -0.5, -1.0], [-0.5, 0.5, 1.0], [0.5, 0.5, -1.0], [0.5, -0.5, 1.0]])
+MIXER = np.array([[-0.5, -0.5, -1.0], [-0.5, 0.5, 1.0], [0.5, 0.5, -1.0], [0.5, -0.5, 1.0]],
+                 dtype=np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +118,7 @@ def attitude_rate_torques(gains, state, rot_err, body_rates, dt):
 
 def mix(thrust_pwm, torques):
     """Mixer: per-rotor RPM from the collective PWM and the (roll, pitch, yaw) PWM torques."""
-    pwm = jnp.clip(thrust_pwm + MIXER @ torques, MIN_PWM, MAX_PWM)
+    pwm = jnp.clip(thrust_pwm + jnp.matmul(MIXER, torques), MIN_PWM, MAX_PWM)
     return PWM2RPM_SCALE * pwm + PWM2RPM_CONST
 
 

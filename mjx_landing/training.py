@@ -139,6 +139,71 @@ def resolve_env_config(cfg: TrainConfig):
     return cfg.env
 
 
+def distributed_requested(cfg: TrainConfig) -> bool:
+    """True when ``cfg`` asks for a multi-process run (jax.distributed.initialize)."""
+    return bool(cfg.distributed or cfg.coordinator or cfg.num_processes is not None
+                or cfg.process_id is not None)
+
+
+def validate_distributed(cfg: TrainConfig) -> None:
+    """ConfigError for multi-host settings that cannot work; touches no JAX backend."""
+    if cfg.coordinator is not None:
+        host, sep, port = cfg.coordinator.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"--coordinator must be HOST:PORT (process 0's address and a free "
+                              f"port, e.g. 10.0.0.1:1234), got {cfg.coordinator!r}")
+    if cfg.num_processes is not None and cfg.num_processes < 1:
+        raise ConfigError(f"--num-processes must be at least 1, got {cfg.num_processes}")
+    if cfg.process_id is not None and cfg.process_id < 0:
+        raise ConfigError(f"--process-id must be 0 or more, got {cfg.process_id}")
+    if (cfg.process_id is not None and cfg.num_processes is not None
+            and cfg.process_id >= cfg.num_processes):
+        raise ConfigError(f"--process-id {cfg.process_id} must be below --num-processes "
+                          f"{cfg.num_processes} (ids run from 0)")
+    if cfg.distributed:
+        return  # JAX detects whatever is left unset
+    missing = [flag for flag, value in (("--coordinator", cfg.coordinator),
+                                        ("--num-processes", cfg.num_processes),
+                                        ("--process-id", cfg.process_id)) if value is None]
+    if distributed_requested(cfg) and missing:
+        given = [f for f in ("--coordinator", "--num-processes", "--process-id") if f not in missing]
+        raise ConfigError(f"{' and '.join(given)} given without {' and '.join(missing)}: a "
+                          "multi-host run needs all three (or --distributed True to let JAX "
+                          "detect the rest from the cluster)")
+
+
+def init_distributed(cfg: TrainConfig) -> bool:
+    """Calls ``jax.distributed.initialize`` when ``cfg`` asks for a multi-process run.
+
+    Must run before anything touches a JAX backend (``validate`` does:
+    ``jax.local_device_count``); ``train`` calls it first. True if JAX's distributed
+    system is up (now or already), False for a single-process run. Raises ConfigError
+    (one line) for bad settings or when the initialisation fails.
+    """
+    validate_distributed(cfg)
+    if not distributed_requested(cfg):
+        return False
+    if jax.distributed.is_initialized():  # a second train() in the same process
+        return True
+    try:
+        jax.distributed.initialize(coordinator_address=cfg.coordinator,
+                                   num_processes=cfg.num_processes, process_id=cfg.process_id)
+    except (RuntimeError, ValueError, TypeError) as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        hint = ""
+        if cfg.distributed and cfg.coordinator is None and "coordinator" in reason.lower():
+            hint = (" (no Slurm, Open MPI or TPU cluster and no JAX_COORDINATOR_ADDRESS found: "
+                    "give --coordinator, --num-processes and --process-id)")
+        raise ConfigError(f"jax.distributed.initialize failed: {reason}{hint}") from None
+    return True
+
+
+def is_lead_process() -> bool:
+    """True on the process that writes the run folder: process 0 (the only process of a
+    run without jax.distributed)."""
+    return jax.process_index() == 0
+
+
 def device_count(cfg: TrainConfig) -> int:
     local = jax.local_device_count()
     if cfg.devices is None:
@@ -147,7 +212,11 @@ def device_count(cfg: TrainConfig) -> int:
 
 
 def validate(cfg: TrainConfig) -> None:
-    """Raises ConfigError for settings Brax would reject with an assertion or worse."""
+    """Raises ConfigError for settings Brax would reject with an assertion or worse.
+
+    Starts a JAX backend (it counts devices): call ``init_distributed`` before it.
+    """
+    validate_distributed(cfg)
     p = cfg.ppo
     for name in ("num_envs", "num_timesteps", "unroll_length", "batch_size", "num_minibatches",
                  "num_updates_per_batch", "num_eval_envs"):
@@ -163,15 +232,18 @@ def validate(cfg: TrainConfig) -> None:
             f"{jax.default_backend()} device(s) are visible"
         )
     n_dev = device_count(cfg)
+    over = f"{n_dev} devices"
+    if jax.process_count() > 1:
+        over += f" ({n_dev // jax.process_count()} per process x {jax.process_count()} processes)"
     if p.num_envs % n_dev:
-        raise ConfigError(f"--num-envs {p.num_envs} does not divide evenly over {n_dev} devices")
+        raise ConfigError(f"--num-envs {p.num_envs} does not divide evenly over {over}")
     if (p.batch_size * p.num_minibatches) % p.num_envs:
         raise ConfigError(
             f"--batch-size x --num-minibatches ({p.batch_size} x {p.num_minibatches}) "
             f"must be a multiple of --num-envs {p.num_envs}"
         )
     if p.batch_size % n_dev:  # Brax splits each device's share into num_minibatches
-        raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {n_dev} devices")
+        raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {over}")
     if p.activation not in ("relu", "tanh", "swish"):
         raise ConfigError(f"--activation must be relu, tanh or swish, got {p.activation!r}")
     if any(h <= 0 for h in p.hidden_sizes):
@@ -323,8 +395,10 @@ class RunLogger:
     """
 
     def __init__(self, run_dir: pathlib.Path, total_steps: int, stream=sys.stdout,
-                 step_offset: int = 0, elapsed_offset: float = 0.0, writer=None, clock=None):
+                 step_offset: int = 0, elapsed_offset: float = 0.0, writer=None, clock=None,
+                 write: bool = True):
         self.metrics_path = run_dir / "metrics.jsonl"
+        self.write = write  # False: metrics.jsonl is another process's to write
         self.total = total_steps
         self.stream = stream
         self.start = time.time()
@@ -351,7 +425,7 @@ class RunLogger:
         if not training and "eval/episode_landed" in metrics:
             self.last_success = float(metrics["eval/episode_landed"])
             self.last_eval_step = step
-            if step not in self._logged:
+            if step not in self._logged and self.write:
                 self._logged.add(step)
                 self._append_jsonl(step, self.elapsed_offset + elapsed, metrics)
         if self.writer is not None:
@@ -446,11 +520,12 @@ def _read_metrics(path: pathlib.Path) -> list[dict]:
     return rows
 
 
-def resume_point(cfg: TrainConfig, run_dir: pathlib.Path) -> ResumePoint:
+def resume_point(cfg: TrainConfig, run_dir: pathlib.Path, write: bool = True) -> ResumePoint:
     """Checks that ``cfg`` can continue the run in ``run_dir`` and loads its last checkpoint.
 
     metrics.jsonl keeps the rows up to the checkpoint's step (later ones, if a run died
-    between writing them and its next checkpoint, are dropped: those steps are retrained).
+    between writing them and its next checkpoint, are dropped: those steps are retrained);
+    ``write=False`` (processes other than 0) only reads.
     """
     try:
         saved = json.loads((run_dir / "config.json").read_text())
@@ -473,8 +548,9 @@ def resume_point(cfg: TrainConfig, run_dir: pathlib.Path) -> ResumePoint:
     params = tuple(ppo_checkpoint.load(path.resolve()))
     metrics_path = run_dir / "metrics.jsonl"
     rows = [r for r in _read_metrics(metrics_path) if r.get("step", math.inf) <= step]
-    text = "".join(json.dumps(r) + "\n" for r in rows)
-    export.atomic_write(metrics_path, lambda f: f.write(text.encode()))
+    if write:
+        text = "".join(json.dumps(r) + "\n" for r in rows)
+        export.atomic_write(metrics_path, lambda f: f.write(text.encode()))
     return ResumePoint(step, path, params, float(rows[-1]["elapsed_s"]) if rows else 0.0)
 
 
@@ -489,6 +565,15 @@ def session_schedule(cfg: TrainConfig, done_steps: int) -> tuple[int, int]:
     return left, epochs + 1
 
 
+def steps_trained(p, num_timesteps: int, num_evals: int) -> int:
+    """Env steps one ``ppo.train(num_timesteps, num_evals)`` call runs: whole training
+    steps of batch_size x num_minibatches x unroll_length, as many per epoch as it takes
+    (Brax's defaults action_repeat = 1 and num_resets_per_eval = 0, as ``train`` uses)."""
+    per_training_step = p.batch_size * p.num_minibatches * p.unroll_length
+    epochs = max(num_evals - 1, 1)
+    return epochs * math.ceil(num_timesteps / (epochs * per_training_step)) * per_training_step
+
+
 def _write_json(path: pathlib.Path, obj) -> None:
     export.atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2).encode()))
 
@@ -499,21 +584,29 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
     With ``cfg.resume`` it continues that run (its folder must be ``cfg.out``) from its
     last checkpoint: policy, value function and observation normaliser are restored, the
     step count continues; see docs/resume.md for what is not.
+
+    Multi-host (``cfg.coordinator``/``num_processes``/``process_id``/``distributed``):
+    ``jax.distributed.initialize`` comes first, every process trains its share of the
+    environments, and only process 0 writes the run folder (a resumed run's folder must be
+    readable by every process: each loads the checkpoint).
     """
+    init_distributed(cfg)  # before validate: it starts the JAX backend
     validate(cfg)
     if cfg.resume and pathlib.Path(cfg.resume).expanduser().resolve() != pathlib.Path(cfg.out).expanduser().resolve():
         raise ConfigError(f"--resume {cfg.resume} and --out {cfg.out} differ: a run continues in its own folder")
-    run_dir = prepare_run_dir(cfg.out)
-    resume = resume_point(cfg, run_dir) if cfg.resume else None
+    lead = is_lead_process()
+    run_dir = prepare_run_dir(cfg.out) if lead else pathlib.Path(cfg.out).expanduser()
+    resume = resume_point(cfg, run_dir, write=lead) if cfg.resume else None
     enable_compile_cache(cfg.compile_cache)
     compat.install()
 
     env_cfg = resolve_env_config(cfg)
     env = landing_env.LandingEnv(env_cfg)
     cfg = dataclasses.replace(cfg, env=env_cfg)
-    _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
     metrics_path = run_dir / "metrics.jsonl"
-    if resume is None:
+    if lead:
+        _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
+    if resume is None and lead:
         if metrics_path.exists():
             metrics_path.unlink()
         shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)  # the overwritten run's
@@ -525,8 +618,16 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
     policy_path = run_dir / "policy.npz"
 
     def save_policy(step, params):
+        if not lead:  # Brax calls policy_params_fn once on every process, at step 0
+            return
         export.save_policy(policy_path, params[0], params[1], {**meta, "env_steps": int(step)})
 
+    if not lead:  # the lead process prints the progress; this one says what it is
+        local = device_count(cfg) // jax.process_count()
+        print(f"process {jax.process_index()} of {jax.process_count()}: training on {local} "
+              f"local {jax.default_backend()} device(s); process 0 writes the run folder and "
+              "prints the progress", file=stream, flush=True)
+        stream = open(os.devnull, "w")  # noqa: SIM115 -- closed with the process
     if resume is not None:
         print(f"resuming {run_dir} from checkpoint {resume.path.name} (step {resume.step:,}): "
               "policy, value function and observation normaliser restored; the Adam optimiser "
@@ -541,13 +642,14 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
                                resume.step)
 
     writer = None
-    if cfg.tensorboard:
+    if cfg.tensorboard and lead:
         from tensorboardX import SummaryWriter
 
         writer = SummaryWriter(str(run_dir / "tensorboard"))
     clock = CompileClock()
     logger = RunLogger(run_dir, p.num_timesteps, stream, step_offset=offset,
-                       elapsed_offset=resume.elapsed_s if resume else 0.0, writer=writer, clock=clock)
+                       elapsed_offset=resume.elapsed_s if resume else 0.0, writer=writer, clock=clock,
+                       write=lead)
     ckpt_config = ppo_checkpoint.network_config(
         observation_size=env.observation_size, action_size=env.action_size,
         normalize_observations=p.normalize_observations, network_factory=factory,
@@ -555,7 +657,7 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
 
     def on_params(step, make_policy, params):
         save_policy(offset + int(step), params)
-        if int(step) > 0:  # local step 0: the initial (or just restored) parameters
+        if int(step) > 0 and lead:  # local step 0: the initial (or just restored) parameters
             save_checkpoint(run_dir, offset + int(step), params, ckpt_config)
 
     guard = InterruptGuard(save_policy, policy_path, offset, resume_dir=run_dir)
@@ -599,7 +701,9 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
     finally:
         if writer is not None:
             writer.close()
-    steps = logger.last_eval_step if logger.last_eval_step is not None else offset
+    steps = logger.last_eval_step  # None on processes other than 0: Brax logs on process 0
+    if steps is None:
+        steps = offset + steps_trained(p, num_timesteps, num_evals)
     save_policy(steps, params)
     logger.say(f"done: {steps:,} steps in {_format_duration(time.time() - logger.start)} "
                f"({clock.summary()}); policy at {policy_path}")

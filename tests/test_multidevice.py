@@ -1,0 +1,222 @@
+"""Issue 7: several devices and hosts, on a CPU.
+
+One training subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``: PPO
+splits the environments over 2 devices and the run folder holds a loadable policy. The
+multi-host flags are checked in-process with ``jax.distributed.initialize`` replaced by a
+recorder (their validation, that the initialisation comes before anything starts a JAX
+backend, that a process other than 0 writes nothing); one short subprocess then calls the
+real ``jax.distributed.initialize`` (a single process on 127.0.0.1) to show that importing
+the package starts no backend. The 2-GPU speed-up (``python -m mjx_landing.bench --devices
+1 2``) needs a machine with two GPUs and is not measured here.
+"""
+
+import dataclasses
+import io
+import json
+import os
+import pathlib
+import socket
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_landing import cli, inference, training
+from mjx_landing.config import PRESETS
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+TEST_CACHE = os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")
+
+
+def run_script(*args, env=None, timeout=900):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": "cpu", **(env or {})}
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def two_host_devices() -> dict:
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    return {"XLA_FLAGS": flags.strip()}
+
+
+def assert_one_error_line(rc, err, fragment):
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
+    assert lines[0].startswith("error: ") and fragment in lines[0], lines[0]
+
+
+# --- Two devices, one training run -----------------------------------------------------------
+@pytest.mark.slow
+def test_smoke_training_on_two_devices_writes_a_loadable_policy(tmp_path):
+    # 18 envs -> 9 per device; batch 18 x 2 minibatches = 2 unrolls of every env per update,
+    # 9 trajectories of each device's share per minibatch.
+    out = tmp_path / "run"
+    proc = run_script("train.py", "--preset", "smoke", "--num-envs", "18", "--batch-size", "18",
+                      "--num-minibatches", "2", "--devices", "2", "--progress-lines", "0",
+                      "--out", str(out), "--compile-cache", TEST_CACHE, env=two_host_devices())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "training on 2 cpu device(s), 18 envs" in proc.stdout, proc.stdout
+    policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
+    assert policy.action(np.zeros(8)).shape == (3,)
+    assert np.all(np.isfinite(policy.action(np.ones((4, 8)))))
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["devices"] == 2 and saved["ppo"]["num_envs"] == 18
+    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    # the step count processes other than 0 compute for themselves (Brax logs on process 0)
+    assert last["step"] == training.steps_trained(PRESETS["smoke"].ppo, 2_000, 2) == policy.metadata["env_steps"]
+    assert training.checkpoints(out), "no checkpoint written"
+
+
+# --- Multi-host flags, in-process (no real jax.distributed.initialize) ------------------------
+class Tripwire(Exception):
+    pass
+
+
+@pytest.fixture
+def fake_initialize(monkeypatch):
+    """jax.distributed.initialize records its arguments and the order of calls, then stops
+    the run; ``training.validate`` (which starts the JAX backend) records itself too."""
+    calls = []
+
+    def initialize(**kwargs):
+        calls.append(("initialize", kwargs))
+        raise Tripwire("initialize reached")
+
+    real_validate = training.validate
+
+    def validate(cfg):
+        calls.append(("validate", None))
+        return real_validate(cfg)
+
+    monkeypatch.setattr(jax.distributed, "initialize", initialize)
+    monkeypatch.setattr(jax.distributed, "is_initialized", lambda: False)
+    monkeypatch.setattr(training, "validate", validate)
+    return calls
+
+
+DISTRIBUTED_CASES = {
+    "coordinator alone": (["--coordinator", "10.0.0.1:1234"],
+                          "--coordinator given without --num-processes and --process-id"),
+    "ids without coordinator": (["--num-processes", "2", "--process-id", "1"],
+                                "--num-processes and --process-id given without --coordinator"),
+    "coordinator without port": (["--coordinator", "10.0.0.1", "--num-processes", "2", "--process-id", "0"],
+                                 "--coordinator must be HOST:PORT"),
+    "bad port": (["--coordinator", "10.0.0.1:99999", "--num-processes", "2", "--process-id", "0"],
+                 "--coordinator must be HOST:PORT"),
+    "id out of range": (["--coordinator", "h:1234", "--num-processes", "2", "--process-id", "2"],
+                        "--process-id 2 must be below --num-processes 2"),
+    "no processes": (["--distributed", "True", "--num-processes", "0"], "--num-processes must be at least 1"),
+    "negative id": (["--distributed", "True", "--process-id", "-1"], "--process-id must be 0 or more"),
+}
+
+
+@pytest.mark.parametrize("argv, fragment", DISTRIBUTED_CASES.values(), ids=DISTRIBUTED_CASES.keys())
+def test_bad_multi_host_flags_are_one_line_errors(argv, fragment, tmp_path, capsys, fake_initialize):
+    rc = cli.train_main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    assert_one_error_line(rc, capsys.readouterr().err, fragment)
+    assert not any(name == "initialize" for name, _ in fake_initialize)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--coordinator", "10.0.0.1:1234", "--num-processes", "2", "--process-id", "1"],
+     {"coordinator_address": "10.0.0.1:1234", "num_processes": 2, "process_id": 1}),
+    (["--distributed", "True"], {"coordinator_address": None, "num_processes": None, "process_id": None}),
+], ids=["explicit", "detected"])
+def test_initialize_comes_before_validation(argv, expected, tmp_path, fake_initialize):
+    with pytest.raises(Tripwire):
+        cli.train_main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    assert fake_initialize == [("initialize", expected)]  # validate (the backend) not yet reached
+
+
+def test_single_process_run_does_not_initialize(fake_initialize):
+    assert training.init_distributed(PRESETS["smoke"]) is False
+    assert fake_initialize == []
+
+
+def test_failed_initialize_is_one_line(tmp_path, capsys, monkeypatch, fake_initialize):
+    def refuse(**kwargs):
+        raise ValueError("coordinator_address should be defined.")
+
+    monkeypatch.setattr(jax.distributed, "initialize", refuse)
+    rc = cli.train_main(["--distributed", "True", "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    assert_one_error_line(rc, capsys.readouterr().err,
+                          "jax.distributed.initialize failed: coordinator_address should be defined. "
+                          "(no Slurm, Open MPI or TPU cluster")
+
+
+def test_resume_does_not_inherit_the_launch(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = dataclasses.replace(PRESETS["smoke"], coordinator="10.0.0.1:1234", num_processes=2,
+                              process_id=0, distributed=True)
+    (run / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
+    resumed = cli.parse_train_args(["--resume", str(run), "--process-id", "1"])
+    assert (resumed.coordinator, resumed.num_processes, resumed.process_id, resumed.distributed) == (None, None, 1, False)
+
+
+def test_other_processes_write_nothing(tmp_path, monkeypatch):
+    """As process 1 of 2: Brax's calls of policy_params_fn (its initial one runs on every
+    process) and of progress_fn (training metrics, from every process) write no file."""
+    seen = []
+
+    def fake_ppo_train(**kwargs):
+        params = ("normaliser", "policy", "value")  # unusable: any save would fail
+        kwargs["policy_params_fn"](0, None, params)
+        kwargs["progress_fn"](180, {"episode/sps": 1.0, "episode/landed": 0.0, "episode/sum_reward": 0.0})
+        seen.append(kwargs["num_envs"])
+        return None, params, {}
+
+    monkeypatch.setattr(jax, "process_index", lambda: 1)
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    monkeypatch.setattr(training.ppo, "train", fake_ppo_train)
+    out = tmp_path / "run"
+    cfg = dataclasses.replace(PRESETS["smoke"], out=str(out), compile_cache="", tensorboard=True)
+    stream = io.StringIO()
+    result = training.train(cfg, stream=stream)
+    assert seen == [18]
+    assert not out.exists(), sorted(p.name for p in out.rglob("*"))
+    assert stream.getvalue().startswith("process 1 of 2: training on 1 local cpu device(s)")
+    assert result.steps == training.steps_trained(cfg.ppo, 2_000, 2)
+
+
+# --- The real jax.distributed.initialize, one process ------------------------------------------
+def test_real_initialize_runs_before_any_backend(tmp_path):
+    """A single-process distributed run on 127.0.0.1: initialize succeeds (no import started
+    a backend: JAX would refuse), then validation rejects the config as usual."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = run_script("train.py", "--preset", "smoke", "--coordinator", f"127.0.0.1:{port}",
+                      "--num-processes", "1", "--process-id", "0", "--num-envs", "0",
+                      "--out", str(tmp_path / "run"), "--compile-cache", "", timeout=120)
+    assert_one_error_line(proc.returncode, proc.stderr, "--num-envs must be positive, got 0")
+
+
+# --- The benchmark's device sweep --------------------------------------------------------------
+def test_bench_sweeps_devices_and_reports_the_scaling(monkeypatch, capsys):
+    """``--devices 1 2``: a train line per device count, then train_scaling (2-device rate /
+    1-device rate). bench_train is replaced: the plumbing, not the speed, is under test."""
+    from mjx_landing import bench
+
+    rates = {1: 1000.0, 2: 1900.0}
+
+    def fake_bench_train(base_cfg, num_envs, args, devices):
+        return {"value": rates[devices], "unit": "env steps/s", "devices": devices, "compile_s": 1.0,
+                "first_epoch_compile_s": 1.0, "epoch_s": [2.0, 1.0], "steady_epoch_s": 1.0}
+
+    monkeypatch.setattr(jax, "local_device_count", lambda: 2)
+    monkeypatch.setattr(bench, "batch_sharding", lambda n: None)
+    monkeypatch.setattr(bench, "bench_train", fake_bench_train)
+    assert bench.main(["--figures", "train", "--num-envs", "8", "--devices", "1", "2"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    train = [(r["devices"], r["value"]) for r in rows if r["figure"] == "train"]
+    assert train == [(1, 1000.0), (2, 1900.0)]
+    (scaling,) = [r for r in rows if r["figure"] == "train_scaling"]
+    assert scaling["devices"] == 2 and scaling["reference_devices"] == 1 and scaling["num_envs"] == 8
+    assert scaling["value"] == pytest.approx(1.9) and scaling["efficiency"] == pytest.approx(0.95)
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--devices", "3"])
