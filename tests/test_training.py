@@ -30,7 +30,7 @@ def run_script(*args, timeout=900):
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke")
-    proc = run_script("train.py", "--preset", "smoke", "--out", str(out))
+    proc = run_script("train.py", "--preset", "smoke", "--progress-lines", "0", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc
 
