@@ -90,3 +90,19 @@ def rollout_batch(physics, data0):
 
 def as_f32(x):
     return jnp.asarray(x, dtype=jnp.float32)
+
+
+@pytest.fixture(scope="session")
+def killed_run(tmp_path_factory):
+    """The suite's smoke training run, SIGKILLed after its first checkpoint (smoke_runs.py)."""
+    import smoke_runs
+
+    return smoke_runs.start_killed_run(tmp_path_factory.mktemp("research") / "run")
+
+
+@pytest.fixture(scope="session")
+def resumed_run(killed_run):
+    """That run finished with --resume."""
+    import smoke_runs
+
+    return smoke_runs.resume_run(killed_run)

@@ -1,9 +1,10 @@
 """The researcher's workflow (issue 5): progress, logs, resume, video, numpy deployment and
 the evaluation flags.
 
-Costly parts are shared by module fixtures: one smoke training subprocess, killed (SIGKILL,
-as a crash or a lost machine would stop it) right after its first checkpoint, then
-resumed; one ``eval.py`` subprocess that writes the video and the grid. Everything else
+Costly parts are shared by fixtures: the suite's smoke training subprocess (session
+fixtures ``killed_run``/``resumed_run`` of conftest.py, also read by test_training.py),
+killed (SIGKILL, as a crash or a lost machine would stop it) right after its first
+checkpoint, then resumed; one ``eval.py`` subprocess that writes the video and the grid. Everything else
 runs in-process. Subprocesses use the suite's compilation cache, so the in-process
 rollout below reuses the program the eval subprocess compiled.
 """
@@ -29,63 +30,12 @@ from brax.training.agents.ppo import networks as ppo_networks
 from mjx_landing import cli, evaluation, inference, training, video
 from mjx_landing.config import train_config_from_dict
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
-# smoke preset: 18 envs x 5 steps x 2 minibatches = 180 steps per update, 6 per epoch;
-# 3 evaluations: at steps 0, 1080 and 2160 (two epochs), a checkpoint at 1080 and 2160.
-TRAIN = ("train.py", "--preset", "smoke", "--num-evals", "3", "--tensorboard", "True",
-         "--compile-cache", CACHE)
-EPOCH = 1080
-PROGRESS = re.compile(r"step ([\d,]+)/([\d,]+) \|.*\| ETA (\d+:\d\d:\d\d|\?) \| (.*)$")
+from smoke_runs import (  # tests/ is on sys.path
+    CACHE, ENV, EPOCH, ROOT, TRAIN, _checkpoint_steps, _metrics, _steps,
+)
+
 EVAL_GRID = "0:0.2:2,-0.5:0.5:2"  # 2 speeds x 2 turn rates
 EVAL_EPISODES, EVAL_LENGTH, EVAL_DELAY, EVAL_NOISE = 2, 6, 2, 0.05
-
-
-def _steps(line):
-    m = PROGRESS.search(line)
-    return None if m is None else (int(m[1].replace(",", "")), int(m[2].replace(",", "")), m[3], m[4])
-
-
-def _metrics(run_dir):
-    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
-
-
-def _checkpoint_steps(run_dir):
-    return [step for step, _ in training.checkpoints(run_dir)]
-
-
-@pytest.fixture(scope="module")
-def killed_run(tmp_path_factory):
-    """A smoke training run, read line by line while it runs and SIGKILLed as soon as its
-    first evaluation after step 0 is printed (Brax writes the checkpoint before that)."""
-    out = tmp_path_factory.mktemp("research") / "run"
-    proc = subprocess.Popen([sys.executable, *TRAIN, "--out", str(out)], cwd=ROOT, env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []  # (line, process still running when it was read)
-    try:
-        for line in proc.stdout:
-            lines.append((line.rstrip("\n"), proc.poll() is None))
-            parsed = _steps(line)
-            if parsed and parsed[0] > 0 and parsed[3].startswith("eval"):
-                proc.send_signal(signal.SIGKILL)
-                break
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=60)
-        proc.stdout.close()
-    return {"out": out, "lines": lines, "returncode": proc.returncode,
-            "metrics": _metrics(out), "checkpoints": _checkpoint_steps(out)}
-
-
-@pytest.fixture(scope="module")
-def resumed_run(killed_run):
-    out = killed_run["out"]
-    proc = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--progress-lines", "0"],
-                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
-    return {"out": out, "stdout": proc.stdout}
 
 
 # --- 1. progress and logs ---------------------------------------------------------------------

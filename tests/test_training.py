@@ -28,11 +28,9 @@ def run_script(*args, timeout=900):
 
 
 @pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("smoke")
-    proc = run_script("train.py", "--preset", "smoke", "--progress-lines", "0", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out, proc
+def smoke_run(killed_run, resumed_run):
+    """The suite's smoke run (conftest.py): killed after its first checkpoint, then resumed."""
+    return resumed_run["out"], "\n".join(line for line, _ in killed_run["lines"])
 
 
 def test_shim_adds_device_put_replicated(monkeypatch):
@@ -75,8 +73,8 @@ def test_npz_actions_equal_brax_inference(tmp_path):
 
 
 def test_smoke_training_writes_a_loadable_policy(smoke_run):
-    out, proc = smoke_run
-    assert "step" in proc.stdout and "ETA" in proc.stdout
+    out, stdout = smoke_run
+    assert "step" in stdout and "ETA" in stdout
     policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
     assert policy.metadata["observation_names"][6:] == ["cmd_speed", "cmd_turn_rate"]
     assert policy.metadata["action_limit"] == 0.2
@@ -86,6 +84,7 @@ def test_smoke_training_writes_a_loadable_policy(smoke_run):
     assert len(lines) >= 2
     last = json.loads(lines[-1])
     assert last["step"] >= 2000 and "eval/episode_landed" in last
+    assert policy.metadata["env_steps"] == last["step"]
     assert json.loads((out / "config.json").read_text())["ppo"]["num_envs"] == 18
 
 

@@ -1,0 +1,69 @@
+"""The suite's one smoke training run, shared by several test modules (see conftest.py).
+
+A smoke training subprocess is read line by line while it runs and SIGKILLed as soon as its
+first evaluation after step 0 is printed (a checkpoint is written before that); then
+``--resume`` finishes it. Tests of progress, resume, export and evaluation all read it.
+"""
+
+import json
+import os
+import pathlib
+import re
+import signal
+import subprocess
+import sys
+
+from mjx_landing import training
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
+# smoke preset: 18 envs x 5 steps x 2 minibatches = 180 steps per update, 6 per epoch;
+# 3 evaluations: at steps 0, 1080 and 2160 (two epochs), a checkpoint at 1080 and 2160.
+TRAIN = ("train.py", "--preset", "smoke", "--num-evals", "3", "--tensorboard", "True",
+         "--compile-cache", CACHE)
+EPOCH = 1080
+PROGRESS = re.compile(r"step ([\d,]+)/([\d,]+) \|.*\| ETA (\d+:\d\d:\d\d|\?) \| (.*)$")
+
+
+def _steps(line):
+    m = PROGRESS.search(line)
+    return None if m is None else (int(m[1].replace(",", "")), int(m[2].replace(",", "")), m[3], m[4])
+
+
+def _metrics(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
+
+
+def _checkpoint_steps(run_dir):
+    return [step for step, _ in training.checkpoints(run_dir)]
+
+
+def start_killed_run(out):
+    """A smoke training run, read line by line while it runs and SIGKILLed as soon as its
+    first evaluation after step 0 is printed (Brax writes the checkpoint before that)."""
+    proc = subprocess.Popen([sys.executable, *TRAIN, "--out", str(out)], cwd=ROOT, env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []  # (line, process still running when it was read)
+    try:
+        for line in proc.stdout:
+            lines.append((line.rstrip("\n"), proc.poll() is None))
+            parsed = _steps(line)
+            if parsed and parsed[0] > 0 and parsed[3].startswith("eval"):
+                proc.send_signal(signal.SIGKILL)
+                break
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=60)
+        proc.stdout.close()
+    return {"out": out, "lines": lines, "returncode": proc.returncode,
+            "metrics": _metrics(out), "checkpoints": _checkpoint_steps(out)}
+
+
+def resume_run(killed_run):
+    out = killed_run["out"]
+    proc = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--progress-lines", "0"],
+                          cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    return {"out": out, "stdout": proc.stdout}
