@@ -34,6 +34,9 @@ from smoke_runs import (  # tests/ is on sys.path
     CACHE, ENV, EPOCH, ROOT, TRAIN, _checkpoint_steps, _metrics, _steps,
 )
 
+# One xdist worker runs every module that reads the suite's smoke training run.
+pytestmark = pytest.mark.xdist_group("smoke_run")
+
 EVAL_GRID = "0:0.2:2,-0.5:0.5:2"  # 2 speeds x 2 turn rates
 EVAL_EPISODES, EVAL_LENGTH, EVAL_DELAY, EVAL_NOISE = 2, 6, 2, 0.05
 

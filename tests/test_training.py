@@ -17,6 +17,9 @@ from mjx_landing import compat, evaluation, export, inference
 from mjx_landing.config import PRESETS
 from mjx_landing.training import network_factory
 
+# One xdist worker runs every module that reads the suite's smoke training run.
+pytestmark = pytest.mark.xdist_group("smoke_run")
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
