@@ -154,9 +154,8 @@ class LandingEnv(base.Env):
 
         collided = jnp.any(collided) & finite
         landed = (jnp.max(contact_hist) >= cfg.landing_steps * cfg.control_steps) & ~collided & finite
-        target_pos, _ = P.landing_target(self.physics, data)
-        drone_pos, *_ = P.drone_pose(self.physics, data)
-        distance = jnp.linalg.norm(target_pos - drone_pos)
+        rel_pos = obs[:3]  # landing-area centre minus drone, of the (kept) state
+        distance = jnp.linalg.norm(rel_pos)
         out_of_bounds = (distance > cfg.boundary) & ~collided & ~landed & finite
         terminated = landed | collided | out_of_bounds | ~finite
         policy_step = state.info["policy_step"] + 1
@@ -177,7 +176,7 @@ class LandingEnv(base.Env):
             "nonfinite": f32(~finite),
             "timed_out": f32((policy_step >= cfg.episode_length) & ~terminated),
             "time_to_land": f32(landed) * policy_step * self.dt,
-            "touchdown_offset": jnp.where(landed, jnp.linalg.norm((target_pos - drone_pos)[:2]), 0.0),
+            "touchdown_offset": jnp.where(landed, jnp.linalg.norm(rel_pos[:2]), 0.0),
             **{f"reward/{k}": v for k, v in terms.items()},
         }
         info = {
