@@ -40,6 +40,10 @@ class EnvConfig:
     """k of eq. 4."""
     r_dock: float = 30.0
     """R_dock of eq. 4, given on the landing step."""
+    shaping_k: float | None = None
+    """Field weight of the shaping potential Phi in F = gamma Phi(t) - Phi(t-1); None:
+    ``reward_k`` (the paper, Phi = phi). Potential-based, so the optimal policy stays the
+    same; a larger value pulls harder towards the UGV."""
     shaping_discount: float | None = None
     """gamma of the shaping F = gamma phi(t) - phi(t-1); None: PPO's discount in training,
     the paper's 0.9 elsewhere."""

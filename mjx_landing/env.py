@@ -102,7 +102,7 @@ class LandingEnv(base.Env):
         obs = self._observation(data, task)
         _, phi = rewards.reward_terms(
             obs[:6], 0.0, 0.0, self.config.reward_k, self.config.r_dock,
-            self.config.shaping_discount,
+            self.config.shaping_discount, self.config.shaping_k,
         )
         zero = jnp.zeros(())
         info = {
@@ -162,7 +162,7 @@ class LandingEnv(base.Env):
 
         terms, phi = rewards.reward_terms(
             obs[:6], landed.astype(jnp.float32), state.info["phi"], cfg.reward_k, cfg.r_dock,
-            cfg.shaping_discount,
+            cfg.shaping_discount, cfg.shaping_k,
         )
         terms = {k: jnp.where(finite, v, 0.0) for k, v in terms.items()}
         reward = sum(terms.values())

@@ -2,8 +2,13 @@
 
 phi(t) = -k * sum_i f(x_i) + R_dock over the six relative position/velocity components,
 f(x) = |x| if |x| < 1 else x^2, and r_t = phi(t) + F(t) with the shaping
-F(t) = gamma * phi(t) - phi(t-1). Terms: ``field`` (-k sum f at t), ``dock`` (R_dock on the
+F(t) = gamma * Phi(t) - Phi(t-1). Terms: ``field`` (-k sum f at t), ``dock`` (R_dock on the
 landing step) and ``shaping`` (F), so ``field + dock + shaping = r_t``.
+
+The paper's shaping potential is phi itself (Phi = phi). ``shaping_k`` lets Phi use its
+own field weight, Phi = -shaping_k * sum f + R_dock: F stays potential-based, so the
+policy that is optimal does not change (Ng, Harada and Russell 1999), but a larger
+weight makes every step towards the UGV pay visibly more than the policy's noise.
 """
 
 import jax.numpy as jnp
@@ -20,11 +25,16 @@ def potential(rel_pos_vel, landed, k, r_dock):
     return -k * jnp.sum(field_cost(rel_pos_vel)) + r_dock * landed
 
 
-def reward_terms(rel_pos_vel, landed, phi_prev, k, r_dock, gamma):
-    """The named terms of r_t and the new potential phi(t)."""
-    phi = potential(rel_pos_vel, landed, k, r_dock)
+def reward_terms(rel_pos_vel, landed, phi_prev, k, r_dock, gamma, shaping_k=None):
+    """The named terms of r_t and the new shaping potential Phi(t).
+
+    ``phi_prev`` is Phi(t-1); ``shaping_k`` None: Phi = phi (the paper).
+    """
+    cost = jnp.sum(field_cost(rel_pos_vel))
+    shaping_k = k if shaping_k is None else shaping_k
+    phi = -shaping_k * cost + r_dock * landed
     terms = {
-        "field": -k * jnp.sum(field_cost(rel_pos_vel)),
+        "field": -k * cost,
         "dock": r_dock * landed,
         "shaping": gamma * phi - phi_prev,
     }

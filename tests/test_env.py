@@ -88,6 +88,28 @@ def test_reward_terms_match_hand_computation():
         assert total == pytest.approx(phi_hand + gamma * phi_hand - phi_prev, rel=1e-6)
 
 
+def test_shaping_k_scales_only_the_shaping_potential():
+    x = jnp.array([0.5, -2.0, 0.1, -0.3, 1.5, 0.0])
+    cost = 0.5 + 4.0 + 0.1 + 0.3 + 2.25 + 0.0
+    k, k_s, r_dock, gamma, phi_prev = 0.001, 0.05, 30.0, 0.97, -0.4
+    for landed in (0.0, 1.0):
+        terms, phi = rewards.reward_terms(x, landed, phi_prev, k, r_dock, gamma, shaping_k=k_s)
+        assert float(phi) == pytest.approx(-k_s * cost + r_dock * landed, rel=1e-6)
+        assert float(terms["field"]) == pytest.approx(-k * cost, rel=1e-6)  # the paper's r_t part
+        assert float(terms["dock"]) == pytest.approx(r_dock * landed)
+        assert float(terms["shaping"]) == pytest.approx(gamma * float(phi) - phi_prev, rel=1e-6)
+    # Telescoping: over a path the shaping sums to gamma-discounted Phi(end) - Phi(start)
+    # whatever the steps between, i.e. it is potential-based.
+    path = [jnp.array([3.0 - 0.5 * i, 0.2, 1.0 - 0.1 * i, 0.1, 0.0, 0.0]) for i in range(6)]
+    _, phi = rewards.reward_terms(path[0], 0.0, 0.0, k, r_dock, 1.0, shaping_k=k_s)
+    start, total = float(phi), 0.0
+    for x in path[1:]:
+        terms, phi = rewards.reward_terms(x, 0.0, phi, k, r_dock, 1.0, shaping_k=k_s)
+        total += float(terms["shaping"])
+    assert total == pytest.approx(float(phi) - start, rel=1e-5)
+    assert total > 0.0  # closing in pays
+
+
 def test_env_reward_is_eq3_of_its_own_observation(env, vstep, vreset):
     tasks = jnp.asarray(C.TRAINING_TASKS, dtype=jnp.float32)
     s0 = vreset(jax.random.split(jax.random.PRNGKey(3), BATCH), tasks)
