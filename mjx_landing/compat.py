@@ -8,6 +8,12 @@ the result carries exactly the sharding that ``pmap`` outputs carry: Brax feeds 
 pmapped training epoch, and any other sharding (a ``NamedSharding`` on a mesh of our own)
 makes JAX compile that epoch a second time. It is applied by ``training.train`` just before
 Brax runs, never at import, and leaves a JAX that still has the function alone.
+
+``cpu_lapack_warning`` names a JAX 0.10 hazard that no shim can fix: its CPU LAPACK
+kernels split a batch over XLA's thread pool and wait for the pieces, so two batched
+Cholesky factorisations (MJX's Newton solver) running at once can leave every pool thread
+waiting (a deadlock, seen on 2 cores at 1 020 environments). JAX 0.11.1 and later build
+without that path.
 """
 
 import jax
@@ -29,3 +35,19 @@ def install() -> bool:
         return False
     jax.device_put_replicated = device_put_replicated
     return True
+
+
+LAPACK_SAFE_BATCH = 256
+"""Largest batch per CPU device that is not warned about (hangs seen at 1 020; the test
+suite and the 160-episode CPU evaluation run below this without)."""
+
+
+def cpu_lapack_warning(batch: int, backend: str, version: str = jax.__version__) -> str | None:
+    """A one-line warning when ``batch`` environments per device on ``backend`` may hit
+    JAX 0.10's CPU LAPACK deadlock; None otherwise."""
+    major_minor = tuple(int(x) for x in version.split(".")[:2])
+    if backend != "cpu" or major_minor != (0, 10) or batch <= LAPACK_SAFE_BATCH:
+        return None
+    return (f"warning: {batch} environments per CPU device on jax {version}: its CPU LAPACK can "
+            "deadlock at large batches (the run then stops with 0 % CPU); Python 3.12 with "
+            f"jax 0.11.2 has no such problem, or use at most {LAPACK_SAFE_BATCH} envs per device")

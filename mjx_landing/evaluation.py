@@ -20,7 +20,7 @@ import numpy as np
 
 from mjx_landing import constants as C
 from mjx_landing import physics as P
-from mjx_landing import export, inference
+from mjx_landing import compat, export, inference
 from mjx_landing.config import EnvConfig
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
@@ -457,6 +457,9 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
           f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
           f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
+    warning = compat.cpu_lapack_warning(n, jax.default_backend())
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
     if cfg.compile_cache:  # as training.enable_compile_cache, without importing Brax's trainer
         jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(cfg.compile_cache).expanduser()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

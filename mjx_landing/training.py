@@ -666,6 +666,9 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
         f"training on {device_count(cfg)} {jax.default_backend()} device(s), {p.num_envs} envs, "
         f"{num_timesteps:,} steps ({num_evals} evaluations); compiling (a minute or more on a CPU)..."
     )
+    warning = compat.cpu_lapack_warning(p.num_envs // device_count(cfg), jax.default_backend())
+    if warning and lead:
+        print(warning, file=sys.stderr, flush=True)
     try:
         with clock, guard, jax.default_matmul_precision("highest"):
             make_policy, params, metrics = ppo.train(

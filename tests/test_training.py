@@ -48,6 +48,16 @@ def test_shim_adds_device_put_replicated(monkeypatch):
     assert compat.install() is False  # present now: left alone
 
 
+def test_cpu_lapack_warning_only_for_large_cpu_batches_on_jax_0_10():
+    big = compat.LAPACK_SAFE_BATCH + 1
+    text = compat.cpu_lapack_warning(big, "cpu", "0.10.2")
+    assert text.startswith("warning: ") and "\n" not in text and "0.11.2" in text
+    assert compat.cpu_lapack_warning(compat.LAPACK_SAFE_BATCH, "cpu", "0.10.2") is None
+    assert compat.cpu_lapack_warning(big, "gpu", "0.10.2") is None
+    assert compat.cpu_lapack_warning(big, "cpu", "0.11.2") is None
+    assert compat.cpu_lapack_warning(big, "cpu", "0.9.2") is None
+
+
 def test_npz_actions_equal_brax_inference(tmp_path):
     cfg = PRESETS["default"]
     nets = network_factory(cfg)(8, 3, preprocess_observations_fn=running_statistics.normalize)
