@@ -20,11 +20,6 @@ def field_cost(x):
     return jnp.where(ax < 1.0, ax, x * x)
 
 
-def potential(rel_pos_vel, landed, k, r_dock):
-    """phi(t) of eq. 4 for the (6,) relative position/velocity vector."""
-    return -k * jnp.sum(field_cost(rel_pos_vel)) + r_dock * landed
-
-
 def reward_terms(rel_pos_vel, landed, phi_prev, k, r_dock, gamma, shaping_k=None):
     """The named terms of r_t and the new shaping potential Phi(t).
 
