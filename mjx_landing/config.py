@@ -182,8 +182,16 @@ def train_config_from_dict(data: dict) -> TrainConfig:
                                "ppo": build(PPOConfig, ppo, "config.json 'ppo'")}, "config.json")
 
 
+def _default() -> TrainConfig:
+    # The paper's reward pays almost nothing for chasing a UGV that drives straight away
+    # (README, "Results so far"). In a CPU A/B on the straight tasks, both with discount
+    # 0.99, a 100x shaping potential learnt to land where the paper's did not
+    # (docs/runs/cpu_straight_ab). The rest is the dataclass defaults.
+    return TrainConfig(env=EnvConfig(shaping_k=0.1), ppo=PPOConfig(discounting=0.99))
+
+
 PRESETS = {
-    "default": TrainConfig(),
+    "default": _default(),
     "paper": _paper(),
     "smoke": _smoke(),
 }
