@@ -37,16 +37,29 @@ def install() -> bool:
     return True
 
 
-LAPACK_SAFE_BATCH = 256
-"""Largest batch per CPU device that is not warned about (hangs seen at 1 020; the test
-suite and the 160-episode CPU evaluation run below this without)."""
+LAPACK_SAFE_BATCH = 160
+"""Largest batch per CPU device not warned about or split: hangs seen at 320 episodes
+(evaluation) and 1 020 environments (training); 160-episode evaluations and the test
+suite's small batches ran without."""
+
+
+def lapack_deadlock_risk(batch: int, backend: str, version: str = jax.__version__) -> bool:
+    """Whether ``batch`` environments per device on ``backend`` may hit JAX 0.10's CPU
+    LAPACK deadlock."""
+    major_minor = tuple(int(x) for x in version.split(".")[:2])
+    return backend == "cpu" and major_minor == (0, 10) and batch > LAPACK_SAFE_BATCH
+
+
+def cpu_lapack_chunk(batch: int, backend: str, version: str = jax.__version__) -> int | None:
+    """The batch to split ``batch`` episodes into to stay clear of the deadlock; None: no
+    split needed."""
+    return LAPACK_SAFE_BATCH if lapack_deadlock_risk(batch, backend, version) else None
 
 
 def cpu_lapack_warning(batch: int, backend: str, version: str = jax.__version__) -> str | None:
     """A one-line warning when ``batch`` environments per device on ``backend`` may hit
     JAX 0.10's CPU LAPACK deadlock; None otherwise."""
-    major_minor = tuple(int(x) for x in version.split(".")[:2])
-    if backend != "cpu" or major_minor != (0, 10) or batch <= LAPACK_SAFE_BATCH:
+    if not lapack_deadlock_risk(batch, backend, version):
         return None
     return (f"warning: {batch} environments per CPU device on jax {version}: its CPU LAPACK can "
             "deadlock at large batches (the run then stops with 0 % CPU); Python 3.12 with "

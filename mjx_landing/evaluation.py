@@ -257,15 +257,32 @@ def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_dela
 
 
 def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: int = 0,
-                    record_qpos: bool = False):
+                    record_qpos: bool = False, chunk: int | None = None):
     """The jitted ``rollout`` of ``policy`` in ``env``: (tasks, keys, delays, noise) ->
-    (drone0, records, qpos0), at full float32 matmul precision (as the numpy policy)."""
+    (drone0, records, qpos0), at full float32 matmul precision (as the numpy policy).
+
+    ``chunk``: run at most this many episodes at once (the last chunk padded, so one
+    program serves all) and join the results; None: the whole batch at once.
+    """
     run = jax.jit(lambda t, k, d, s: rollout(env, jax_policy(policy), t, k, d, s,
                                              max_delay=max_delay, record_qpos=record_qpos))
 
-    def call(tasks, keys, delays, noise):
+    def whole(*inputs):
         with jax.default_matmul_precision("highest"):
-            return run(tasks, keys, delays, noise)
+            return run(*inputs)
+
+    def call(tasks, keys, delays, noise):
+        n = tasks.shape[0]
+        if chunk is None or n <= chunk:
+            return whole(tasks, keys, delays, noise)
+        pad = -n % chunk
+        inputs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in (tasks, keys, delays, noise)]
+        parts = [whole(*(x[i:i + chunk] for x in inputs)) for i in range(0, n + pad, chunk)]
+        drone0 = jnp.concatenate([p[0] for p in parts])[:n]  # (n, 3)
+        records = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :n],  # (T, n, ...)
+                               *(p[1] for p in parts))
+        qpos0 = jnp.concatenate([p[2] for p in parts])[:n]  # (n, nq)
+        return drone0, records, qpos0
 
     return call
 
@@ -457,13 +474,14 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
           f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
           f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
-    warning = compat.cpu_lapack_warning(n, jax.default_backend())
-    if warning:
-        print(warning, file=sys.stderr, flush=True)
+    chunk = compat.cpu_lapack_chunk(n, jax.default_backend())
+    if chunk:
+        print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time (larger "
+              "batches can deadlock its LAPACK; see the README's troubleshooting)", file=stream, flush=True)
     if cfg.compile_cache:  # as training.enable_compile_cache, without importing Brax's trainer
         jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(cfg.compile_cache).expanduser()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video))
+    run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video), chunk=chunk)
     drone0, records, qpos0 = run(task_arr, keys, delays, noise)
     records = jax.tree.map(np.asarray, records)
     rows = summarise(tasks, records, cfg.episodes)

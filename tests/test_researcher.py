@@ -195,6 +195,24 @@ def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
     np.testing.assert_array_equal(drone[:, 3], drone[:, 0])  # the same settings: the same run
 
 
+def test_chunked_rollout_equals_the_whole_batch(eval_run):
+    """Episodes run a few at a time (the padded last chunk included) give the same records."""
+    policy = inference.load_policy(eval_run["policy"])
+    env = evaluation.LandingEnv(dataclasses.replace(evaluation.env_config_of(policy),
+                                                    episode_length=EVAL_LENGTH))
+    n = 4 * EVAL_EPISODES
+    tasks = jnp.tile(jnp.array([[0.2, 0.5], [0.3, -0.7]], jnp.float32), (n // 2, 1))
+    keys = jax.random.split(jax.random.PRNGKey(11), n)
+    delays, noise = jnp.zeros((n,), jnp.int32), jnp.zeros((n,), jnp.float32)
+    whole = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy)(tasks, keys, delays, noise))
+    chunk = n // 2 - 1  # leaves a padded last chunk
+    parts = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy, chunk=chunk)(
+        tasks, keys, delays, noise))
+    assert parts[1]["drone"].shape == whole[1]["drone"].shape == (EVAL_LENGTH, n, 3)
+    # float32 results may differ in the last bits between batch shapes; nothing more
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), parts, whole)
+
+
 @pytest.mark.parametrize("flags, message", [
     (["--grid", "0:0.4"], "--grid"),
     (["--start-radius", "4:2"], "--start-radius"),
