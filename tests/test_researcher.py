@@ -209,8 +209,9 @@ def test_chunked_rollout_equals_the_whole_batch(eval_run):
     parts = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy, chunk=chunk)(
         tasks, keys, delays, noise))
     assert parts[1]["drone"].shape == whole[1]["drone"].shape == (EVAL_LENGTH, n, 3)
-    # float32 results may differ in the last bits between batch shapes; nothing more
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), parts, whole)
+    # float32 rounding differs between batch shapes (6e-6 m seen after 6 steps); a chunk
+    # out of place would differ by centimetres or more
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4), parts, whole)
 
 
 @pytest.mark.parametrize("flags, message", [
