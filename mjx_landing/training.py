@@ -214,9 +214,9 @@ def device_count(cfg: TrainConfig) -> int:
 def validate(cfg: TrainConfig) -> None:
     """Raises ConfigError for settings Brax would reject with an assertion or worse.
 
-    Starts a JAX backend (it counts devices): call ``init_distributed`` before it.
+    Starts a JAX backend (it counts devices): call ``init_distributed`` before it, which
+    also checks the multi-host settings (``validate_distributed``).
     """
-    validate_distributed(cfg)
     p = cfg.ppo
     for name in ("num_envs", "num_timesteps", "unroll_length", "batch_size", "num_minibatches",
                  "num_updates_per_batch", "num_eval_envs"):
