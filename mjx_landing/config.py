@@ -45,7 +45,7 @@ class EnvConfig:
     ``reward_k`` (the paper, Phi = phi). Potential-based, so the optimal policy stays the
     same; a larger value pulls harder towards the UGV."""
     shaping_discount: float | None = None
-    """gamma of the shaping F = gamma phi(t) - phi(t-1); None: PPO's discount in training,
+    """gamma of the shaping F = gamma Phi(t) - Phi(t-1); None: PPO's discount in training,
     the paper's 0.9 elsewhere."""
     tasks: tuple[tuple[float, float], ...] = C.TRAINING_TASKS
     """(speed m/s, turn rate rad/s) of each training task, balanced across environments."""
