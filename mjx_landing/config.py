@@ -184,10 +184,14 @@ def train_config_from_dict(data: dict) -> TrainConfig:
 
 def _default() -> TrainConfig:
     # The paper's reward pays almost nothing for chasing a UGV that drives straight away
-    # (README, "Results so far"). In a CPU A/B on the straight tasks, both with discount
-    # 0.99, a 100x shaping potential learnt to land where the paper's did not
-    # (docs/runs/cpu_straight_ab). The rest is the dataclass defaults.
-    return TrainConfig(env=EnvConfig(shaping_k=0.1), ppo=PPOConfig(discounting=0.99))
+    # (README, "Results"). In a CPU A/B on the straight tasks, both with discount 0.99, a
+    # 100x shaping potential learnt to land where the paper's did not
+    # (docs/runs/cpu_straight_ab); on one H100 this preset landed in all 9 training tasks
+    # (docs/runs/h100_default_v2_seed0). Five evaluations: each costs 20-35 s on a GPU.
+    return TrainConfig(
+        env=EnvConfig(shaping_k=0.1),
+        ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, num_evals=5),
+    )
 
 
 PRESETS = {
