@@ -49,6 +49,10 @@ class EnvConfig:
     the paper's 0.9 elsewhere."""
     tasks: tuple[tuple[float, float], ...] = C.TRAINING_TASKS
     """(speed m/s, turn rate rad/s) of each training task, balanced across environments."""
+    task_jitter: tuple[float, float] = (0.0, 0.0)
+    """Half-widths (m/s, rad/s) of a uniform perturbation of each training environment's
+    task, drawn once per environment and kept (the UGV drives it, the policy observes it);
+    (0, 0): the paper's exact tasks. Training only: evaluation uses the exact tasks."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +179,8 @@ def train_config_from_dict(data: dict) -> TrainConfig:
     env = dict(data.pop("env", {}))
     if "tasks" in env:
         env["tasks"] = tuple(tuple(t) for t in env["tasks"])
+    if "task_jitter" in env:
+        env["task_jitter"] = tuple(env["task_jitter"])
     ppo = dict(data.pop("ppo", {}))
     if "hidden_sizes" in ppo:
         ppo["hidden_sizes"] = tuple(ppo["hidden_sizes"])

@@ -196,6 +196,8 @@ def env_config_of(policy: inference.NumpyPolicy) -> EnvConfig:
     stored = {k: v for k, v in stored.items() if k in fields}
     if "tasks" in stored:
         stored["tasks"] = tuple(tuple(t) for t in stored["tasks"])
+    if "task_jitter" in stored:
+        stored["task_jitter"] = tuple(stored["task_jitter"])
     return EnvConfig(**stored)
 
 

@@ -269,6 +269,9 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError("--tasks holds no task: give speed and turn rate pairs, e.g. --tasks 0.1 0 0.2 0.5")
     if not all(math.isfinite(x) for task in e.tasks for x in task):
         raise ConfigError(f"--tasks must be finite numbers, got {e.tasks}")
+    if not all(x >= 0 and math.isfinite(x) for x in e.task_jitter):
+        raise ConfigError(f"--task-jitter must be two numbers >= 0 (m/s, rad/s), got "
+                          f"{' '.join(map(str, e.task_jitter))}")
 
 
 def prepare_run_dir(out: str) -> pathlib.Path:
@@ -673,6 +676,7 @@ def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
         with clock, guard, jax.default_matmul_precision("highest"):
             make_policy, params, metrics = ppo.train(
                 environment=env,
+                eval_env=landing_env.LandingEnv(dataclasses.replace(env_cfg, task_jitter=(0.0, 0.0))),
                 num_timesteps=num_timesteps,
                 max_devices_per_host=cfg.devices,
                 wrap_env_fn=wrappers.wrap_for_training,

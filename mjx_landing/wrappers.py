@@ -2,7 +2,7 @@
 
 - ``BalancedTaskVmap``: vectorises the env; environment ``i`` of the global batch (across
   devices and hosts) gets task ``i mod T``, so every task has floor(N/T) or ceil(N/T) of
-  the N environments.
+  the N environments, perturbed by the config's ``task_jitter``.
 - ``FreshStartAutoReset``: like Brax's ``AutoResetWrapper`` but a finished episode starts
   again from a newly drawn start pose, keeping its environment's task.
 """
@@ -30,14 +30,24 @@ def balanced_task_indices(batch_size: int, num_tasks: int, offset=0):
     return (offset + jnp.arange(batch_size)) % num_tasks
 
 
+def jittered_tasks(rng: jax.Array, tasks: jax.Array, jitter) -> jax.Array:
+    """``tasks`` (N, 2) plus a uniform draw in [-jitter, +jitter] per column, one key per
+    row (``rng`` (N, key)); jitter (2,) in (m/s, rad/s)."""
+    half = jnp.asarray(jitter, dtype=tasks.dtype)  # (2,)
+    draw = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 2), (2,), minval=-1.0))(rng)
+    return tasks + half * draw  # (N, 2)
+
+
 class BalancedTaskVmap(base.Wrapper):
-    """Vectorises ``LandingEnv`` over a batch of keys with tasks assigned round-robin."""
+    """Vectorises ``LandingEnv`` over a batch of keys with tasks assigned round-robin,
+    each perturbed once by ``config.task_jitter``."""
 
     def reset(self, rng: jax.Array) -> base.State:
         n = rng.shape[0]
         env = self.env.unwrapped
         index = balanced_task_indices(n, env.num_tasks, _batch_offset(n))
-        return jax.vmap(env.reset_with_task)(rng, env.task(index))
+        tasks = jittered_tasks(rng, env.task(index), env.config.task_jitter)  # (N, 2)
+        return jax.vmap(env.reset_with_task)(rng, tasks)
 
     def step(self, state: base.State, action: jax.Array) -> base.State:
         return jax.vmap(self.env.step)(state, action)

@@ -246,3 +246,32 @@ def test_tasks_are_kept_and_start_poses_redrawn_across_auto_resets():
     again = np.asarray(s.pipeline_state.qpos[:, q : q + 3])
     assert np.all(np.abs(first - again).max(axis=1) > 1e-3)
     assert np.asarray(s.info["policy_step"]).max() == 1
+
+
+def test_task_jitter_perturbs_each_environment_once_and_keeps_it_across_resets():
+    jitter = (0.05, 0.3)
+    env = LandingEnv(EnvConfig(episode_length=3, task_jitter=jitter))
+    wrapped = wrappers.wrap_for_training(env, episode_length=3)
+    n = 180
+    s0 = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+    tasks = np.asarray(s0.info["task"])  # (n, 2)
+    nominal = np.asarray(env.task(wrappers.balanced_task_indices(n, env.num_tasks)))
+    dev = tasks - nominal
+    assert np.all(np.abs(dev) <= np.asarray(jitter) + 1e-6)
+    # Spread over the whole box, not one shared draw: both signs, near both edges.
+    for axis, half in enumerate(jitter):
+        assert dev[:, axis].min() < -0.8 * half and dev[:, axis].max() > 0.8 * half
+    assert len(np.unique(tasks, axis=0)) == n
+    np.testing.assert_allclose(np.asarray(s0.obs[:, 6:8]), tasks)  # the policy observes it
+    step = jax.jit(wrapped.step)
+    s = s0
+    for _ in range(4):  # through one auto-reset
+        s = step(s, jnp.zeros((n, 3)))
+    np.testing.assert_array_equal(np.asarray(s.info["task"]), tasks)
+
+
+def test_no_task_jitter_gives_the_exact_tasks():
+    env = LandingEnv(EnvConfig(task_jitter=(0.0, 0.0)))
+    s = jax.jit(wrappers.BalancedTaskVmap(env).reset)(jax.random.split(jax.random.PRNGKey(0), 18))
+    nominal = np.asarray(env.task(wrappers.balanced_task_indices(18, env.num_tasks)))
+    np.testing.assert_array_equal(np.asarray(s.info["task"]), nominal)

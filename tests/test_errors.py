@@ -69,6 +69,7 @@ TRAIN_CASES = {
     "bad bool": (["--normalize-observations", "maybe"], "invalid choice 'maybe'; choose from True, False"),
     "odd task list": (["--tasks", "0.1", "0.2", "0.3"], "--tasks: invalid value '0.1 0.2 0.3'"),
     "no tasks": (["--tasks"], "--tasks holds no task"),
+    "negative task jitter": (["--task-jitter", "0.05", "-0.1"], "--task-jitter must be two numbers >= 0"),
     "bad dt": (["--physics-dt", "0.03"], "--physics-dt 0.03 must divide --control-dt 0.02"),
     "zero hidden": (["--hidden-sizes", "0", "8"], "--hidden-sizes must be positive"),
     "bad activation": (["--activation", "gelu"], "--activation must be relu, tanh or swish"),
