@@ -193,7 +193,7 @@ def _default() -> TrainConfig:
     # (README, "Results"). In a CPU A/B on the straight tasks, both with discount 0.99, a
     # 100x shaping potential learnt to land where the paper's did not
     # (docs/runs/cpu_straight_ab); on one H100 this preset landed in all 9 training tasks
-    # (docs/runs/h100_default_v2_seed0). Five evaluations: each costs 20-35 s on a GPU.
+    # (docs/runs/h100_default_v2_seed0). Five evaluations: each costs 9-27 s on a GPU.
     return TrainConfig(
         env=EnvConfig(shaping_k=0.1),
         ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, num_evals=5),
