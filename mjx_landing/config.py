@@ -192,10 +192,13 @@ def _default() -> TrainConfig:
     # The paper's reward pays almost nothing for chasing a UGV that drives straight away
     # (README, "Results"). In a CPU A/B on the straight tasks, both with discount 0.99, a
     # 100x shaping potential learnt to land where the paper's did not
-    # (docs/runs/cpu_straight_ab); on one H100 this preset landed in all 9 training tasks
-    # (docs/runs/h100_default_v2_seed0). Five evaluations: each costs 9-27 s on a GPU.
+    # (docs/runs/cpu_straight_ab); on one H100 that landed in all 9 training tasks but not
+    # the unseen one (docs/runs/h100_default_v2_seed0). A task jitter of half the spacing
+    # between the tasks (README, "Why the unseen task failed") made a CPU fine-tune of that
+    # policy land the unseen task too; from scratch on a GPU it is not yet measured. Five
+    # evaluations: each costs 9-27 s on a GPU.
     return TrainConfig(
-        env=EnvConfig(shaping_k=0.1),
+        env=EnvConfig(shaping_k=0.1, task_jitter=(0.05, math.pi / 8)),
         ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, num_evals=5),
     )
 

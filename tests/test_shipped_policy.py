@@ -1,9 +1,6 @@
 """The shipped ``policies/landing.npz`` lands: ``eval.py`` as a user runs it, on this CPU,
-16 episodes per task, at least 90 % success on each of the 9 training tasks.
-
-The unseen task (0.25 m/s, 0.5 rad/s) is evaluated and reported but not held to the bar:
-the shipped policy does not land it yet (README, "Results").
-"""
+16 episodes per task, at least 90 % success on each of the 9 training tasks and on the
+unseen one (0.25 m/s, 0.5 rad/s)."""
 
 import json
 import pathlib
@@ -20,7 +17,7 @@ BAR_PCT = 90.0
 
 
 @pytest.mark.xdist_group("shipped_policy")
-def test_shipped_policy_lands_in_every_training_task(tmp_path):
+def test_shipped_policy_lands_in_every_task(tmp_path):
     out = tmp_path / "eval.json"
     proc = subprocess.run(
         [sys.executable, "eval.py", "--episodes", str(EPISODES), "--json", str(out)],
@@ -31,6 +28,5 @@ def test_shipped_policy_lands_in_every_training_task(tmp_path):
     tasks = [tuple(r["task"]) for r in rows]
     assert tasks == [*C.TRAINING_TASKS, C.UNSEEN_TASK]
     assert all(r["episodes"] == EPISODES for r in rows)
-    training = rows[: len(C.TRAINING_TASKS)]
-    below = [(r["task"], r["success_pct"]) for r in training if r["success_pct"] < BAR_PCT]
-    assert not below, f"training tasks under {BAR_PCT:.0f} % success: {below}\n{proc.stdout}"
+    below = [(r["task"], r["success_pct"]) for r in rows if r["success_pct"] < BAR_PCT]
+    assert not below, f"tasks under {BAR_PCT:.0f} % success: {below}\n{proc.stdout}"
