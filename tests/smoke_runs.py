@@ -20,8 +20,10 @@ CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
 # smoke preset: 18 envs x 5 steps x 2 minibatches = 180 steps per update, 6 per epoch;
 # 3 evaluations: at steps 0, 1080 and 2160 (two epochs), a checkpoint at 1080 and 2160.
+# With the default preset's task jitter, so that it trains (and resumes) through Brax too.
+TASK_JITTER = (0.05, 0.39)
 TRAIN = ("train.py", "--preset", "smoke", "--num-evals", "3", "--tensorboard", "True",
-         "--compile-cache", CACHE)
+         "--task-jitter", *map(str, TASK_JITTER), "--compile-cache", CACHE)
 EPOCH = 1080
 PROGRESS = re.compile(r"step ([\d,]+)/([\d,]+) \|.*\| ETA (\d+:\d\d:\d\d|\?) \| (.*)$")
 

@@ -31,7 +31,7 @@ from mjx_landing import cli, evaluation, inference, training, video
 from mjx_landing.config import train_config_from_dict
 
 from smoke_runs import (  # tests/ is on sys.path
-    CACHE, ENV, EPOCH, ROOT, TRAIN, _checkpoint_steps, _metrics, _steps,
+    CACHE, ENV, EPOCH, ROOT, TASK_JITTER, TRAIN, _checkpoint_steps, _metrics, _steps,
 )
 
 # One xdist worker runs every module that reads the suite's smoke training run.
@@ -66,7 +66,11 @@ def test_resume_continues_from_the_last_checkpoint(killed_run, resumed_run):
     steps = [r["step"] for r in _metrics(out)]
     assert steps == [0, EPOCH, 2 * EPOCH]  # continued, not restarted at 0, no duplicate row
     assert _checkpoint_steps(out) == [EPOCH, 2 * EPOCH]
-    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 2 * EPOCH
+    policy = inference.load_policy(out / "policy.npz")
+    assert policy.metadata["env_steps"] == 2 * EPOCH
+    # The first part's --task-jitter came back from its config.json, not from a flag.
+    assert json.loads((out / "config.json").read_text())["env"]["task_jitter"] == list(TASK_JITTER)
+    assert policy.metadata["env_config"]["task_jitter"] == list(TASK_JITTER)
     # The observation normaliser counts every observation it saw: the resumed run's starts
     # from the checkpoint's 1080, so it ends at 2160 (a fresh one would end at 1080).
     first = ppo_checkpoint.load((out / "checkpoints" / f"{EPOCH:012d}").resolve())
