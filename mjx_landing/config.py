@@ -163,6 +163,16 @@ def _smoke() -> TrainConfig:
     )
 
 
+def env_kwargs_from_json(values: dict) -> dict:
+    """``EnvConfig`` keyword arguments from their JSON form: its lists back to tuples."""
+    env = dict(values)
+    if "tasks" in env:
+        env["tasks"] = tuple(tuple(t) for t in env["tasks"])
+    if "task_jitter" in env:
+        env["task_jitter"] = tuple(env["task_jitter"])
+    return env
+
+
 def train_config_from_dict(data: dict) -> TrainConfig:
     """The TrainConfig a run folder's config.json holds (``dataclasses.asdict`` of one).
 
@@ -176,11 +186,7 @@ def train_config_from_dict(data: dict) -> TrainConfig:
         return cls(**values)
 
     data = dict(data)
-    env = dict(data.pop("env", {}))
-    if "tasks" in env:
-        env["tasks"] = tuple(tuple(t) for t in env["tasks"])
-    if "task_jitter" in env:
-        env["task_jitter"] = tuple(env["task_jitter"])
+    env = env_kwargs_from_json(data.pop("env", {}))
     ppo = dict(data.pop("ppo", {}))
     if "hidden_sizes" in ppo:
         ppo["hidden_sizes"] = tuple(ppo["hidden_sizes"])

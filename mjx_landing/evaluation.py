@@ -21,7 +21,7 @@ import numpy as np
 from mjx_landing import constants as C
 from mjx_landing import physics as P
 from mjx_landing import compat, export, inference
-from mjx_landing.config import EnvConfig
+from mjx_landing.config import EnvConfig, env_kwargs_from_json
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
 
@@ -191,14 +191,9 @@ def jax_policy(policy: inference.NumpyPolicy):
 
 def env_config_of(policy: inference.NumpyPolicy) -> EnvConfig:
     """The environment the policy was trained in (from its metadata)."""
-    stored = dict(policy.metadata.get("env_config", {}))
+    stored = policy.metadata.get("env_config", {})
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    stored = {k: v for k, v in stored.items() if k in fields}
-    if "tasks" in stored:
-        stored["tasks"] = tuple(tuple(t) for t in stored["tasks"])
-    if "task_jitter" in stored:
-        stored["task_jitter"] = tuple(stored["task_jitter"])
-    return EnvConfig(**stored)
+    return EnvConfig(**env_kwargs_from_json({k: v for k, v in stored.items() if k in fields}))
 
 
 def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_delay: int = 0,
