@@ -34,6 +34,7 @@ def jittered_tasks(rng: jax.Array, tasks: jax.Array, jitter) -> jax.Array:
     """``tasks`` (N, 2) plus a uniform draw in [-jitter, +jitter] per column, one key per
     row (``rng`` (N, key)); jitter (2,) in (m/s, rad/s)."""
     half = jnp.asarray(jitter, dtype=tasks.dtype)  # (2,)
+    # fold_in(k, 2): a stream of its own, apart from reset_with_task's split of the same k.
     draw = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 2), (2,), minval=-1.0))(rng)
     return tasks + half * draw  # (N, 2)
 
