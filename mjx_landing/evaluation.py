@@ -343,8 +343,8 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int)
 
     path.mkdir(parents=True, exist_ok=True)
     n = len(tasks)
-    cols = min(n, 5)
-    rows = math.ceil(n / cols)
+    rows = math.ceil(n / 5)
+    cols = math.ceil(n / rows)  # at most 5 a row, rows filled evenly (6 panels: 2 x 3)
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows), squeeze=False)
     for i, (v, w) in enumerate(tasks):
         ax = axes[i // cols][i % cols]
@@ -373,7 +373,7 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int)
     fig.suptitle("Top view: UGV (red, marked every 15 policy steps), drone (blue, every 5)")
     fig.tight_layout()
     out = path / "trajectories.png"
-    fig.savefig(out, dpi=120)
+    export.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
     return [out]
 
@@ -414,7 +414,7 @@ def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, u
     fig.colorbar(mesh, ax=ax, label="success %")
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=120)
+    export.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
     return path
 

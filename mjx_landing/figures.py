@@ -12,6 +12,8 @@ import sys
 
 import numpy as np
 
+from mjx_landing import export
+
 REWARD_KEY = "eval/episode_reward"
 SUCCESS_KEY = "eval/episode_landed"
 
@@ -23,10 +25,14 @@ def read_curve(run_dir: pathlib.Path, key: str) -> tuple[np.ndarray, np.ndarray]
     return np.array([r["step"] for r in rows], dtype=float), np.array([r[key] for r in rows])
 
 
-def mean_std_on_grid(curves, points: int = 50):
-    """Interpolates each (steps, values) curve onto a shared step grid: grid, mean, std."""
+def mean_std_on_grid(curves):
+    """Mean and std of (steps, values) curves at every step any of them was evaluated, up to
+    the shortest run's last step (curves are linearly interpolated in between): grid, mean, std.
+
+    Runs of one preset evaluate at the same steps, so there the grid is exactly those steps.
+    """
     end = min(c[0][-1] for c in curves)
-    grid = np.linspace(0.0, end, points)
+    grid = np.unique(np.concatenate([s[s <= end] for s, _ in curves]))
     stacked = np.stack([np.interp(grid, s, v) for s, v in curves])
     return grid, stacked.mean(0), stacked.std(0)
 
@@ -38,11 +44,16 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
     import matplotlib.pyplot as plt
 
     fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for ax, key, label in ((ax_r, REWARD_KEY, "episode reward"), (ax_s, SUCCESS_KEY, "success rate")):
+    panels = ((ax_r, REWARD_KEY, "episode reward", None), (ax_s, SUCCESS_KEY, "success rate", (0.0, 1.0)))
+    for ax, key, label, bounds in panels:
         curves = [read_curve(pathlib.Path(d), key) for d in run_dirs]
         grid, mean, std = mean_std_on_grid(curves)
-        ax.plot(grid / 1e6, mean, color="tab:blue", label=f"mean of {len(curves)} seed{'s' if len(curves) > 1 else ''}")
-        ax.fill_between(grid / 1e6, mean - std, mean + std, color="tab:blue", alpha=0.25, label="+- std")
+        low, high = mean - std, mean + std
+        if bounds is not None:
+            low, high = np.clip(low, *bounds), np.clip(high, *bounds)
+        ax.plot(grid / 1e6, mean, "o-", color="tab:blue", markersize=4,
+                label=f"mean of {len(curves)} seed{'s' if len(curves) > 1 else ''}")
+        ax.fill_between(grid / 1e6, low, high, color="tab:blue", alpha=0.25, label="+- std")
         ax.set_xlabel("env steps (millions)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -51,7 +62,7 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
     ax_s.set_title("landing success over all 9 training tasks", fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130)
+    export.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=130))
     plt.close(fig)
     return out
 
