@@ -405,6 +405,15 @@ def _free() -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    try:
+        return sweep(args)
+    except KeyboardInterrupt:  # Ctrl-C, or training.TrainingInterrupted from the train figure
+        log("interrupted: the figures printed before this line stand; the one in progress is dropped")
+        return 130
+
+
+def sweep(args) -> int:
+    """Measures every figure of ``args`` at every batch and device count, printing each line."""
     base_cfg = config_lib.PRESETS[args.preset]
     env_cfg = training.resolve_env_config(base_cfg)
     report = Reporter(args.out, args.devices[0])

@@ -200,9 +200,9 @@ def _default() -> TrainConfig:
     # 100x shaping potential learnt to land where the paper's did not
     # (docs/runs/cpu_straight_ab); on one H100 that landed in all 9 training tasks but not
     # the unseen one (docs/runs/h100_default_v2_seed0). A task jitter of half the spacing
-    # between the tasks (README, "Why the unseen task failed") made a CPU fine-tune of that
-    # policy land the unseen task too; from scratch on a GPU it is not yet measured. Five
-    # evaluations: each costs 9-27 s on a GPU.
+    # between the tasks (README, "The task jitter and the unseen task") lands the unseen
+    # task too: from scratch on one H100, 100 % on all 10 tasks in 7 min 56 s
+    # (docs/runs/h100_default_v3_seed0). Five evaluations: each costs 9-29 s on a GPU.
     return TrainConfig(
         env=EnvConfig(shaping_k=0.1, task_jitter=(0.05, math.pi / 8)),
         ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, num_evals=5),
