@@ -13,6 +13,7 @@ import math
 import os
 import pathlib
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -254,12 +255,13 @@ def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_dela
 
 
 def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: int = 0,
-                    record_qpos: bool = False, chunk: int | None = None):
+                    record_qpos: bool = False, chunk: int | None = None, on_chunk=None):
     """The jitted ``rollout`` of ``policy`` in ``env``: (tasks, keys, delays, noise) ->
     (drone0, records, qpos0), at full float32 matmul precision (as the numpy policy).
 
     ``chunk``: run at most this many episodes at once (the last chunk padded, so one
     program serves all) and join the results; None: the whole batch at once.
+    ``on_chunk(done, total)``: called once each chunk has finished (episodes so far, all).
     """
     run = jax.jit(lambda t, k, d, s: rollout(env, jax_policy(policy), t, k, d, s,
                                              max_delay=max_delay, record_qpos=record_qpos))
@@ -274,7 +276,11 @@ def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: i
             return whole(tasks, keys, delays, noise)
         pad = -n % chunk
         inputs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in (tasks, keys, delays, noise)]
-        parts = [whole(*(x[i:i + chunk] for x in inputs)) for i in range(0, n + pad, chunk)]
+        parts = []
+        for i in range(0, n + pad, chunk):
+            parts.append(jax.block_until_ready(whole(*(x[i:i + chunk] for x in inputs))))
+            if on_chunk is not None:
+                on_chunk(min(i + chunk, n), n)
         drone0 = jnp.concatenate([p[0] for p in parts])[:n]  # (n, 3)
         records = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :n],  # (T, n, ...)
                                *(p[1] for p in parts))
@@ -282,6 +288,26 @@ def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: i
         return drone0, records, qpos0
 
     return call
+
+
+class ChunkProgress:
+    """Prints a line as each chunk of episodes finishes: episodes done, seconds elapsed and an
+    estimate of the time left (from the chunks after the first, which also compiles)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.start = time.monotonic()
+        self.first = None  # (seconds, episodes) when the first chunk finished
+
+    def __call__(self, done: int, total: int) -> None:
+        elapsed = time.monotonic() - self.start
+        if self.first is None:
+            self.first = (elapsed, done)
+            left = "compiled"
+        else:
+            per_episode = (elapsed - self.first[0]) / (done - self.first[1])
+            left = f"about {per_episode * (total - done):.0f} s left"
+        print(f"  episodes {done}/{total} | {elapsed:.0f} s | {left}", file=self.stream, flush=True)
 
 
 def summarise(tasks, records, episodes: int) -> list[dict]:
@@ -478,7 +504,8 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     if cfg.compile_cache:  # as training.enable_compile_cache, without importing Brax's trainer
         jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(cfg.compile_cache).expanduser()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video), chunk=chunk)
+    run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video), chunk=chunk,
+                          on_chunk=ChunkProgress(stream))
     drone0, records, qpos0 = run(task_arr, keys, delays, noise)
     records = jax.tree.map(np.asarray, records)
     rows = summarise(tasks, records, cfg.episodes)

@@ -10,6 +10,7 @@ rollout below reuses the program the eval subprocess compiled.
 """
 
 import dataclasses
+import io
 import json
 import os
 import pathlib
@@ -210,12 +211,31 @@ def test_chunked_rollout_equals_the_whole_batch(eval_run):
     delays, noise = jnp.zeros((n,), jnp.int32), jnp.zeros((n,), jnp.float32)
     whole = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy)(tasks, keys, delays, noise))
     chunk = n // 2 - 1  # leaves a padded last chunk
-    parts = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy, chunk=chunk)(
+    progress = []
+    parts = jax.tree.map(np.asarray, evaluation.make_rollout_fn(
+        env, policy, chunk=chunk, on_chunk=lambda done, total: progress.append((done, total)))(
         tasks, keys, delays, noise))
+    assert progress == [(chunk, n), (2 * chunk, n), (n, n)]
     assert parts[1]["drone"].shape == whole[1]["drone"].shape == (EVAL_LENGTH, n, 3)
     # float32 rounding differs between batch shapes (6e-6 m seen after 6 steps); a chunk
     # out of place would differ by centimetres or more
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4), parts, whole)
+
+
+def test_chunk_progress_lines_estimate_the_time_left(monkeypatch):
+    """The first chunk (compile included) gives no estimate; later ones extrapolate from the
+    chunks after it."""
+    now = iter([100.0, 130.0, 140.0, 150.0])  # start, then the end of each chunk
+    monkeypatch.setattr(evaluation.time, "monotonic", lambda: next(now))
+    stream = io.StringIO()
+    progress = evaluation.ChunkProgress(stream)
+    for done in (160, 320, 480):
+        progress(done, 800)
+    assert stream.getvalue().splitlines() == [
+        "  episodes 160/800 | 30 s | compiled",
+        "  episodes 320/800 | 40 s | about 30 s left",
+        "  episodes 480/800 | 50 s | about 20 s left",
+    ]
 
 
 @pytest.mark.parametrize("flags, message", [
