@@ -292,21 +292,24 @@ def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: i
 
 class ChunkProgress:
     """Prints a line as each chunk of episodes finishes: episodes done, seconds elapsed and an
-    estimate of the time left (from the chunks after the first, which also compiles)."""
+    estimate of the time left from the chunks after the first (which also compiles). Every
+    chunk costs the same, the padded last one included."""
 
     def __init__(self, stream):
         self.stream = stream
         self.start = time.monotonic()
-        self.first = None  # (seconds, episodes) when the first chunk finished
+        self.first = None  # (seconds, episodes = the chunk size) when the first chunk finished
+        self.chunks = 0
 
     def __call__(self, done: int, total: int) -> None:
         elapsed = time.monotonic() - self.start
+        self.chunks += 1
         if self.first is None:
             self.first = (elapsed, done)
             left = "compiled"
         else:
-            per_episode = (elapsed - self.first[0]) / (done - self.first[1])
-            left = f"about {per_episode * (total - done):.0f} s left"
+            per_chunk = (elapsed - self.first[0]) / (self.chunks - 1)
+            left = f"about {per_chunk * math.ceil((total - done) / self.first[1]):.0f} s left"
         print(f"  episodes {done}/{total} | {elapsed:.0f} s | {left}", file=self.stream, flush=True)
 
 

@@ -1,6 +1,6 @@
 """The paper's Fig. 4 from run folders: episode reward against env steps, mean +- std.
 
-    python -m mjx_landing.figures runs/seed0 runs/seed1 runs/seed2 --out docs/fig4_reward.png
+    python -m mjx_landing.figures runs/seed0 runs/seed1 runs/seed2 --out docs/figures/fig4_reward.png
 
 Fig. 5 (top-view trajectories) comes from ``eval.py --plots``.
 """
@@ -70,7 +70,7 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders holding metrics.jsonl")
-    parser.add_argument("--out", default="docs/fig4_reward.png", help="PNG to write")
+    parser.add_argument("--out", default="docs/figures/fig4_reward.png", help="PNG to write")
     args = parser.parse_args(argv)
     missing = [r for r in args.runs if not (pathlib.Path(r) / "metrics.jsonl").is_file()]
     if missing:

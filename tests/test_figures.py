@@ -4,7 +4,6 @@ plot written, and a missing run folder refused."""
 import json
 
 import numpy as np
-import pytest
 
 from mjx_landing import figures
 

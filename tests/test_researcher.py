@@ -224,17 +224,18 @@ def test_chunked_rollout_equals_the_whole_batch(eval_run):
 
 def test_chunk_progress_lines_estimate_the_time_left(monkeypatch):
     """The first chunk (compile included) gives no estimate; later ones extrapolate from the
-    chunks after it."""
-    now = iter([100.0, 130.0, 140.0, 150.0])  # start, then the end of each chunk
+    chunks after it, counting the short last chunk as a whole one (it runs padded)."""
+    now = iter([100.0, 130.0, 140.0, 150.0, 160.0])  # start, then the end of each chunk
     monkeypatch.setattr(evaluation.time, "monotonic", lambda: next(now))
     stream = io.StringIO()
     progress = evaluation.ChunkProgress(stream)
-    for done in (160, 320, 480):
-        progress(done, 800)
+    for done in (160, 320, 480, 500):
+        progress(done, 500)
     assert stream.getvalue().splitlines() == [
-        "  episodes 160/800 | 30 s | compiled",
-        "  episodes 320/800 | 40 s | about 30 s left",
-        "  episodes 480/800 | 50 s | about 20 s left",
+        "  episodes 160/500 | 30 s | compiled",
+        "  episodes 320/500 | 40 s | about 20 s left",
+        "  episodes 480/500 | 50 s | about 10 s left",
+        "  episodes 500/500 | 60 s | about 0 s left",
     ]
 
 
