@@ -278,8 +278,9 @@ def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: i
         inputs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in (tasks, keys, delays, noise)]
         parts = []
         for i in range(0, n + pad, chunk):
-            parts.append(jax.block_until_ready(whole(*(x[i:i + chunk] for x in inputs))))
+            parts.append(whole(*(x[i:i + chunk] for x in inputs)))
             if on_chunk is not None:
+                jax.block_until_ready(parts[-1])
                 on_chunk(min(i + chunk, n), n)
         drone0 = jnp.concatenate([p[0] for p in parts])[:n]  # (n, 3)
         records = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :n],  # (T, n, ...)
@@ -295,21 +296,20 @@ class ChunkProgress:
     estimate of the time left from the chunks after the first (which also compiles). Every
     chunk costs the same, the padded last one included."""
 
-    def __init__(self, stream):
+    def __init__(self, stream, chunk: int):
         self.stream = stream
+        self.chunk = chunk  # episodes per chunk
         self.start = time.monotonic()
-        self.first = None  # (seconds, episodes = the chunk size) when the first chunk finished
-        self.chunks = 0
+        self.first_s = None  # seconds when the first chunk finished
 
     def __call__(self, done: int, total: int) -> None:
         elapsed = time.monotonic() - self.start
-        self.chunks += 1
-        if self.first is None:
-            self.first = (elapsed, done)
+        if self.first_s is None:
+            self.first_s = elapsed
             left = "compiled"
         else:
-            per_chunk = (elapsed - self.first[0]) / (self.chunks - 1)
-            left = f"about {per_chunk * math.ceil((total - done) / self.first[1]):.0f} s left"
+            per_chunk = (elapsed - self.first_s) / (math.ceil(done / self.chunk) - 1)
+            left = f"about {per_chunk * math.ceil((total - done) / self.chunk):.0f} s left"
         print(f"  episodes {done}/{total} | {elapsed:.0f} s | {left}", file=self.stream, flush=True)
 
 
@@ -508,7 +508,7 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
         jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(cfg.compile_cache).expanduser()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video), chunk=chunk,
-                          on_chunk=ChunkProgress(stream))
+                          on_chunk=ChunkProgress(stream, chunk) if chunk else None)
     drone0, records, qpos0 = run(task_arr, keys, delays, noise)
     records = jax.tree.map(np.asarray, records)
     rows = summarise(tasks, records, cfg.episodes)

@@ -228,7 +228,7 @@ def test_chunk_progress_lines_estimate_the_time_left(monkeypatch):
     now = iter([100.0, 130.0, 140.0, 150.0, 160.0])  # start, then the end of each chunk
     monkeypatch.setattr(evaluation.time, "monotonic", lambda: next(now))
     stream = io.StringIO()
-    progress = evaluation.ChunkProgress(stream)
+    progress = evaluation.ChunkProgress(stream, chunk=160)
     for done in (160, 320, 480, 500):
         progress(done, 500)
     assert stream.getvalue().splitlines() == [
