@@ -9,8 +9,12 @@ Prints one JSON line per figure on stdout (progress and Brax's logging go to std
   PID, drive, reward, termination, auto-reset) stepped with random actions in a
   ``lax.scan``: physics steps/s, with control and env steps/s alongside.
 - ``env_over_raw``: env physics steps/s / raw physics steps/s at the same batch.
-- ``train``: Brax PPO (``training.train``) env steps/s of the fastest (compiled) training
-  epoch, and ``train_compile``: the time the other epochs took beyond it (compilation).
+- ``train``: PPO training (``training.train``) env steps/s, compiling left out, and
+  ``train_compile``: the seconds spent building its programs.
+- ``train_over_env``: training env steps/s / env-alone env steps/s at the same batch.
+- ``time_to_target`` (``--figures time-to-target``): ``train.py`` once per ``--seeds``
+  seed, each a subprocess as a user runs it; each seed's summary.json figures, then
+  ``time_to_target_median``.
 - ``train_scaling`` (with ``--devices`` listing several counts): each count's ``train``
   rate over that of the first count, at the same batch (e.g. ``--devices 1 2``: the
   2-device speed-up).
@@ -18,7 +22,7 @@ Prints one JSON line per figure on stdout (progress and Brax's logging go to std
 Every figure is measured for each ``--devices`` count in turn (default: all local
 devices), the batch split evenly over them.
 
-Vocabulary (SPEC.md "Performance vocabulary"): a physics step is one ``mjx.step`` of one
+Vocabulary (docs/performance.md): a physics step is one ``mjx.step`` of one
 environment, a control step 0.02 s (one PID evaluation and its physics steps), an env step
 one policy step (0.2 s = 10 control steps). Every line names its unit, batch, device(s)
 and library versions. Nothing here sets environment variables: XLA flags are the caller's
@@ -32,6 +36,7 @@ import datetime
 import gc
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -52,10 +57,11 @@ with contextlib.redirect_stdout(sys.stderr):
     from mjx_landing import env as landing_env
     from mjx_landing import models
     from mjx_landing import physics as P
-    from mjx_landing import training, wrappers
+    from mjx_landing import signals, training, wrappers
 
-FIGURES = ("raw", "env", "train")
-UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s"}
+FIGURES = ("raw", "env", "train", "time-to-target")
+UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s",
+         "time-to-target": "s"}
 DEFAULT_NUM_ENVS = (2048, 8192, 32768)
 
 
@@ -272,61 +278,34 @@ def ppo_batch(num_envs: int, preset_minibatches: int, unrolls_per_update: int) -
 
 
 def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
-    """Brax PPO env steps/s of the fastest training epoch and the compile time of the rest."""
+    """PPO (``training.train``) training env steps/s, compiling left out, and compile time."""
     ppo_preset = base_cfg.ppo
     batch_size, minibatches = ppo_batch(num_envs, ppo_preset.num_minibatches, args.unrolls_per_update)
     with tempfile.TemporaryDirectory(prefix="mjx_landing_bench_") as run_dir:
         cfg = dataclasses.replace(
             base_cfg,
-            ppo=dataclasses.replace(
-                ppo_preset,
-                num_envs=num_envs,
-                num_timesteps=args.train_timesteps,
-                batch_size=batch_size,
-                num_minibatches=minibatches,
-                num_evals=args.train_evals,
-                num_eval_envs=args.eval_envs or ppo_preset.num_eval_envs,
-            ),
-            out=run_dir,
-            devices=devices,
-            compile_cache=args.compile_cache,
-            seed=args.seed,
+            ppo=dataclasses.replace(ppo_preset, num_envs=num_envs, num_timesteps=args.train_timesteps,
+                                    batch_size=batch_size, num_minibatches=minibatches),
+            eval_episodes=args.eval_episodes or base_cfg.eval_episodes,
+            target_success=None, out=run_dir, devices=devices, compile_cache=args.compile_cache,
+            seed=args.seed, checkpoint_every=0.0,
         )
-        devices = training.device_count(cfg)
         t = time.perf_counter()
         result = training.train(cfg, stream=sys.stderr)
         wall = time.perf_counter() - t
-        rows = [json.loads(line) for line in open(os.path.join(run_dir, "metrics.jsonl"))]
-
-    epochs = [r for r in rows if "training/walltime" in r]
-    walltimes = [r["training/walltime"] for r in epochs]
-    epoch_s = [b - a for a, b in zip([0.0] + walltimes[:-1], walltimes)]
-    steps_per_epoch = epochs[0]["step"] if epochs else 0  # every epoch is the same size
-    # Every epoch does the same work, so the fastest one is the compiled rate and the time
-    # the others take beyond it is compilation (Brax compiles in the first epoch; with this
-    # JAX it may compile again in the second, see docs/performance.md).
-    if len(epoch_s) >= 2:
-        steady_s = min(epoch_s)
-        value = steps_per_epoch / steady_s
-        compile_s = sum(epoch_s) - len(epoch_s) * steady_s
-        first_compile_s = epoch_s[0] - steady_s
-    else:  # a single epoch: its rate includes compilation
-        steady_s = compile_s = first_compile_s = None
-        value = float(result.metrics.get("training/sps", float("nan")))
+    if result.stopped_by is not None:  # Ctrl-C or SIGTERM stopped the run: the figure is void
+        raise KeyboardInterrupt
+    summary = result.summary
     p = cfg.ppo
     return {
-        "value": value,
+        "value": summary["env_steps_per_s"],
         "unit": "env steps/s",
-        "devices": devices,
-        "physics_steps_per_s": value * cfg.env.control_steps * round(cfg.env.control_dt / cfg.env.physics_dt),
-        "compile_s": compile_s,
-        "first_epoch_compile_s": first_compile_s,
-        "brax_final_training_sps": float(result.metrics.get("training/sps", float("nan"))),
-        "epochs": len(epochs),
-        "epoch_s": [round(x, 3) for x in epoch_s],
-        "first_epoch_s": round(epoch_s[0], 3) if epoch_s else None,
-        "steady_epoch_s": round(steady_s, 3) if steady_s is not None else None,
-        "env_steps_per_epoch": steps_per_epoch,
+        "devices": summary["device"]["count"],
+        "physics_steps_per_s": summary["env_steps_per_s"] * cfg.env.control_steps
+        * config_lib.substeps(cfg.env.control_dt, cfg.env.physics_dt),
+        "compile_s": summary["compile_s"],
+        "train_s": summary["train_s"],
+        "compiling_calls": summary["compiling_calls"],
         "env_steps_trained": result.steps,
         "train_wall_s": round(wall, 3),
         "batch_size": p.batch_size,
@@ -335,10 +314,40 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
         "num_updates_per_batch": p.num_updates_per_batch,
         "unrolls_per_update": args.unrolls_per_update,
         "hidden_sizes": list(p.hidden_sizes),
-        "num_eval_envs": p.num_eval_envs,
-        "num_evals": p.num_evals,
+        "eval_episodes": cfg.eval_episodes,
+        "stepped_envs": num_envs + cfg.eval_episodes * (len(cfg.env.tasks) + 1),
         "compile_cache": cfg.compile_cache or None,
     }
+
+
+def bench_time_to_target(args) -> list[dict]:
+    """``train.py`` once per seed (a subprocess each, as a user runs it, ``--train-args``
+    added); each seed's summary.json figures. ``--cold``: each run compiles into an empty
+    cache of its own; otherwise they share ``--compile-cache`` (the first fills it)."""
+    import shlex
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="mjx_landing_ttt_") as tmp:
+        for seed in args.seeds:
+            out = os.path.join(tmp, f"seed{seed}")
+            cache = os.path.join(tmp, f"cache{seed}") if args.cold else args.compile_cache
+            cmd = [sys.executable, str(C.ROOT / "train.py"), "--seed", str(seed),
+                   "--out", out, "--compile-cache", cache, *shlex.split(args.train_args)]
+            log(f"time to target, seed {seed}: {' '.join(cmd[1:])}")
+            t = time.perf_counter()
+            proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr)
+            wall = time.perf_counter() - t
+            if proc.returncode != 0:
+                rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
+                continue
+            with open(os.path.join(out, "summary.json")) as f:
+                summary = json.load(f)
+            rows.append({**summary, "process_wall_s": round(wall, 2), "cold_cache": bool(args.cold)})
+            if args.keep:  # the run folder, without its checkpoints
+                keep = os.path.join(args.keep, f"seed{seed}")
+                shutil.rmtree(keep, ignore_errors=True)
+                shutil.copytree(out, keep, ignore=shutil.ignore_patterns("checkpoints", ".lock"))
+    return rows
 
 
 # --- Driver -------------------------------------------------------------------------------------
@@ -350,8 +359,8 @@ def parse_args(argv=None):
     )
     parser.add_argument("--num-envs", type=int, nargs="+", default=list(DEFAULT_NUM_ENVS),
                         help="batch sizes (total over devices); default: %(default)s")
-    parser.add_argument("--figures", nargs="+", choices=FIGURES, default=list(FIGURES),
-                        help="figures to measure; default: all")
+    parser.add_argument("--figures", nargs="+", choices=FIGURES, default=["raw", "env", "train"],
+                        help="figures to measure; default: raw env train")
     parser.add_argument("--steps", type=int, default=10,
                         help="timed calls per raw/env figure, after one warm-up call; default: %(default)s")
     parser.add_argument("--scan-length", type=int, default=10,
@@ -360,13 +369,18 @@ def parse_args(argv=None):
     parser.add_argument("--train-timesteps", type=int, default=10_000_000,
                         help="PPO num_timesteps (env steps) for the train figure; every epoch has at "
                         "least one training step, so more may run; default: %(default)s")
-    parser.add_argument("--train-evals", type=int, default=4,
-                        help="PPO num_evals: training epochs = num_evals - 1; the rate is the "
-                        "fastest epoch's, so at least one epoch must compile nothing; default: %(default)s")
     parser.add_argument("--unrolls-per-update", type=int, default=1,
                         help="k in batch_size x num_minibatches = num_envs x k; default: %(default)s")
-    parser.add_argument("--eval-envs", type=int, default=None,
-                        help="PPO num_eval_envs (default: the preset's)")
+    parser.add_argument("--eval-episodes", type=int, default=None,
+                        help="evaluation episodes per task stepped beside training (default: the preset's)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                        help="time-to-target: seeds, one train.py run each; default: %(default)s")
+    parser.add_argument("--train-args", default="",
+                        help="time-to-target: further train.py flags, e.g. \"--num-envs 2048\"")
+    parser.add_argument("--cold", action="store_true",
+                        help="time-to-target: each run compiles into an empty cache of its own")
+    parser.add_argument("--keep", default=None,
+                        help="time-to-target: copy each run folder (no checkpoints) into KEEP/seed<N>")
     parser.add_argument("--preset", default="default", choices=sorted(config_lib.PRESETS),
                         help="config preset the env and PPO settings come from; default: %(default)s")
     parser.add_argument("--devices", type=int, nargs="+", default=None,
@@ -383,7 +397,7 @@ def parse_args(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=None, help="also append the JSON lines to this file")
     args = parser.parse_args(argv)
-    for name in ("steps", "scan_length", "train_timesteps", "train_evals", "unrolls_per_update"):
+    for name in ("steps", "scan_length", "train_timesteps", "unrolls_per_update"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be positive")
     if any(n < 1 for n in args.num_envs):
@@ -407,7 +421,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         return sweep(args)
-    except KeyboardInterrupt:  # Ctrl-C, or training.TrainingInterrupted from the train figure
+    except (KeyboardInterrupt, signals.StopNow):  # Ctrl-C, also inside the train figure
         log("interrupted: the figures printed before this line stand; the one in progress is dropped")
         return 130
 
@@ -427,7 +441,7 @@ def sweep(args) -> int:
         report.devices_used = n_dev
         for num_envs in args.num_envs:
             rates = {}
-            for figure in args.figures:
+            for figure in (f for f in args.figures if f != "time-to-target"):
                 extra_common = {}
                 if figure in ("raw", "env") and num_envs % n_dev:
                     report.emit(figure, num_envs, None, UNITS[figure],
@@ -450,7 +464,7 @@ def sweep(args) -> int:
                     else:
                         res = bench_train(base_cfg, num_envs, args, n_dev)
                         extra_common["matmul_precision"] = "highest"
-                except training.ConfigError as e:
+                except config_lib.ConfigError as e:
                     report.emit(figure, num_envs, None, UNITS[figure], error=str(e))
                     failures += 1
                     _free()
@@ -472,10 +486,15 @@ def sweep(args) -> int:
                 if figure == "train":
                     train_rates[(num_envs, n_dev)] = value
                     report.emit("train_compile", num_envs, compile_s, "s", devices=devices,
-                                method="sum over training epochs of (epoch wall time - fastest epoch)",
-                                first_epoch_compile_s=res["first_epoch_compile_s"],
-                                epoch_s=res["epoch_s"], steady_epoch_s=res["steady_epoch_s"])
+                                method="JAX's compile events: tracing, lowering, XLA (cache reads included)",
+                                compiling_calls=res["compiling_calls"])
                 _free()
+            if "env" in rates and "train" in rates:
+                env_sps = rates["env"] / (env_cfg.control_steps * config_lib.substeps(env_cfg.control_dt, env_cfg.physics_dt))
+                report.emit("train_over_env", num_envs, rates["train"] / env_sps,
+                            "ratio of env steps/s (training / env alone)", train_env_steps_per_s=rates["train"],
+                            env_env_steps_per_s=env_sps,
+                            note="training also steps the evaluation's episodes beside the batch")
             if "raw" in args.figures and "env" in args.figures:
                 if "raw" in rates and "env" in rates:
                     report.emit("env_over_raw", num_envs, rates["env"] / rates["raw"],
@@ -498,6 +517,16 @@ def sweep(args) -> int:
                 report.emit("train_scaling", num_envs, rate / ref, f"x the {base}-device train rate",
                             devices=n_dev, ideal=n_dev / base,
                             efficiency=(rate / ref) / (n_dev / base), **extra)
+    if "time-to-target" in args.figures:
+        rows = bench_time_to_target(args)
+        for row in rows:
+            report.emit("time_to_target", row.get("num_envs"), row.get("time_to_target_s"), "s",
+                        **{k: v for k, v in row.items() if k not in ("num_envs", "device", "versions")})
+        reached = [r["time_to_target_s"] for r in rows if r.get("target_reached")]
+        report.emit("time_to_target_median", rows[0].get("num_envs") if rows else None,
+                    statistics.median(reached) if len(reached) == len(rows) and rows else None, "s",
+                    seeds=args.seeds, reached=len(reached), cold_cache=bool(args.cold),
+                    per_seed=[r.get("time_to_target_s") for r in rows], train_args=args.train_args)
     if failures:
         log(f"{failures} figure(s) failed; see their 'error' lines")
     return 0  # a figure that failed is reported in its line; the sweep itself completed

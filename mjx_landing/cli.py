@@ -3,7 +3,8 @@
 Every user error ends the same way: one line ``error: ...`` on stderr and exit status 2,
 no traceback, and before anything is compiled. tyro's own multi-line error boxes are
 turned into such lines (``parse``); ``--help`` prints the full help and exits 0. A run
-stopped with Ctrl-C saves its latest policy and exits with status 130 (``INTERRUPTED``).
+stopped by SIGINT (Ctrl-C) or SIGTERM saves a checkpoint and its policy, then exits with
+status 130 or 143, as shells report a process those signals ended.
 """
 
 import contextlib
@@ -12,7 +13,7 @@ import sys
 
 import tyro
 
-from mjx_landing.config import PRESETS, TrainConfig, train_config_from_dict
+from mjx_landing.config import PRESETS, ConfigError, TrainConfig, train_config_from_dict
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes, tyro.conf.FlagConversionOff)
 INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT), as shells report it
@@ -204,26 +205,27 @@ def writable_output(path: str, is_dir: bool) -> str | None:
     return f"cannot write to {folder}: {problem}" if problem else None
 
 
-def train_main(argv) -> int:
-    """train.py: 0 when done, 2 for a bad command line or config, 130 after Ctrl-C."""
+def train_main(argv, started: float | None = None) -> int:
+    """train.py: 0 when done, 2 for a bad command line, config or run folder, 130 / 143
+    after SIGINT / SIGTERM (the run saved its checkpoint and policy first)."""
     try:
         cfg = parse_train_args(argv)
     except ValueError as e:
         return fail(str(e))
     try:
-        from mjx_landing import training  # after parsing: --help and typos need no JAX
+        from mjx_landing import checkpoints, runfolder, signals, training  # after parsing: --help needs no JAX
     except KeyboardInterrupt:
         return _interrupted("before training started; nothing saved")
     try:
-        training.train(cfg)
-    except training.ConfigError as e:
+        result = training.train(cfg, started=started)
+    except (ConfigError, runfolder.RunFolderError, checkpoints.CheckpointError) as e:
         return fail(str(e))
-    except training.TrainingInterrupted as e:
+    except signals.StopNow as e:
         print(str(e), file=sys.stderr, flush=True)
-        return INTERRUPTED
-    except KeyboardInterrupt:  # while setting up or finishing: every file written is complete
+        return signals.exit_status(e.signum)
+    except KeyboardInterrupt:  # while setting up: every file written is complete
         return _interrupted("outside the training loop; the files written so far are complete")
-    return 0
+    return 0 if result.stopped_by is None else signals.exit_status(result.stopped_by)
 
 
 def eval_main(argv) -> int:

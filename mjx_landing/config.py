@@ -55,9 +55,13 @@ class EnvConfig:
     (0, 0): the paper's exact tasks. Training only: evaluation uses the exact tasks."""
 
 
+ACTIVATIONS = ("relu", "tanh", "swish")
+"""Hidden-layer activations a policy may use (``PPOConfig.activation``)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """Brax PPO hyper-parameters (see ``brax.training.agents.ppo.train``)."""
+    """PPO hyper-parameters (Brax's loss and networks; ``mjx_landing.ppo``)."""
 
     num_timesteps: int = 30_000_000
     """Environment (policy) steps to train for."""
@@ -90,11 +94,7 @@ class PPOConfig:
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layers of the policy and value MLPs (the paper: 2 x 256)."""
     activation: str = "relu"
-    """Hidden activation: relu (paper), tanh or swish."""
-    num_evals: int = 10
-    """Evaluations (and checkpoints) over the run, the first at step 0."""
-    num_eval_envs: int = 576
-    """Environments per evaluation (balanced over the tasks)."""
+    """Hidden activation: one of ACTIVATIONS (relu: the paper)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,9 +129,19 @@ class TrainConfig:
     resume: str | None = None
     """Run folder to continue from its last checkpoint: its config.json gives every default
     (flags such as --num-timesteps override it); the step count continues."""
-    progress_lines: int = 20
-    """Progress lines between evaluations over the whole run, from Brax's training-metrics
-    callback (training episodes' success, reward, steps/s); 0: a line per evaluation only."""
+    target_success: float | None = None
+    """Stop as soon as one evaluation lands at least this fraction of the episodes of every
+    training task (the unseen task is reported, not used to stop); None: train all
+    --num-timesteps."""
+    eval_episodes: int = 64
+    """Deterministic evaluation episodes per task (each training task and the unseen one),
+    stepped inside the training batch; a new evaluation starts when one ends."""
+    checkpoint_every: float = 60.0
+    """Seconds of wall time between checkpoints of the whole training state (one is also
+    written when the run ends or is stopped); 0: only then."""
+    progress_seconds: float = 5.0
+    """Seconds between progress lines (steps/s, ETA, training episodes' success); 0: one
+    after every training step. Each finished evaluation prints a line too."""
     compile_cache: str = "~/.cache/mjx_landing/jax"
     """JAX persistent compilation cache ('' to disable)."""
 
@@ -145,9 +155,9 @@ def _paper() -> TrainConfig:
             num_timesteps=12_000 * 4104, num_envs=27, unroll_length=8, batch_size=27,
             num_minibatches=19, num_updates_per_batch=30, learning_rate=5e-6,
             entropy_cost=0.0, discounting=0.9, gae_lambda=1.0, clipping_epsilon=0.3,
-            max_grad_norm=None, num_evals=50, num_eval_envs=27,
+            max_grad_norm=None,
         ),
-        out="runs/paper",
+        out="runs/paper", eval_episodes=3,
     )
 
 
@@ -156,10 +166,9 @@ def _smoke() -> TrainConfig:
         env=EnvConfig(episode_length=20),
         ppo=PPOConfig(
             num_timesteps=2_000, num_envs=18, unroll_length=5, batch_size=18,
-            num_minibatches=2, num_updates_per_batch=1, hidden_sizes=(32, 32), num_evals=2,
-            num_eval_envs=9,
+            num_minibatches=2, num_updates_per_batch=1, hidden_sizes=(32, 32),
         ),
-        out="runs/smoke",
+        out="runs/smoke", eval_episodes=1, checkpoint_every=0.0,
     )
 
 
@@ -195,17 +204,11 @@ def train_config_from_dict(data: dict) -> TrainConfig:
 
 
 def _default() -> TrainConfig:
-    # The paper's reward pays almost nothing for chasing a UGV that drives straight away
-    # (README, "Results"). In a CPU A/B on the straight tasks, both with discount 0.99, a
-    # 100x shaping potential learnt to land where the paper's did not
-    # (docs/runs/cpu_straight_ab); on one H100 that landed in all 9 training tasks but not
-    # the unseen one (docs/runs/h100_default_v2_seed0). A task jitter of half the spacing
-    # between the tasks (README, "The task jitter and the unseen task") lands the unseen
-    # task too: from scratch on one H100, 100 % on all 10 tasks in 7 min 56 s
-    # (docs/runs/h100_default_v3_seed0). Five evaluations: each costs 9-29 s on a GPU.
+    # Why each value: README, "How the default got here".
     return TrainConfig(
         env=EnvConfig(shaping_k=0.1, task_jitter=(0.05, math.pi / 8)),
-        ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, num_evals=5),
+        ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99),
+        target_success=0.95,
     )
 
 
@@ -214,3 +217,122 @@ PRESETS = {
     "paper": _paper(),
     "smoke": _smoke(),
 }
+
+
+# --- Validation ------------------------------------------------------------------------
+class ConfigError(ValueError):
+    """A configuration a run cannot start with; its message is one line for the user."""
+
+
+def distributed_requested(cfg: TrainConfig) -> bool:
+    """True when ``cfg`` asks for a multi-process run (jax.distributed.initialize)."""
+    return bool(cfg.distributed or cfg.coordinator or cfg.num_processes is not None
+                or cfg.process_id is not None)
+
+
+def check_launch(cfg: TrainConfig) -> None:
+    """ConfigError for multi-host settings that cannot work (needs no JAX backend)."""
+    if cfg.coordinator is not None:
+        host, sep, port = cfg.coordinator.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"--coordinator must be HOST:PORT (process 0's address and a free "
+                              f"port, e.g. 10.0.0.1:1234), got {cfg.coordinator!r}")
+    if cfg.num_processes is not None and cfg.num_processes < 1:
+        raise ConfigError(f"--num-processes must be at least 1, got {cfg.num_processes}")
+    if cfg.process_id is not None and cfg.process_id < 0:
+        raise ConfigError(f"--process-id must be 0 or more, got {cfg.process_id}")
+    if (cfg.process_id is not None and cfg.num_processes is not None
+            and cfg.process_id >= cfg.num_processes):
+        raise ConfigError(f"--process-id {cfg.process_id} must be below --num-processes "
+                          f"{cfg.num_processes} (ids run from 0)")
+    if cfg.distributed:
+        return  # JAX detects whatever is left unset
+    launch = {"--coordinator": cfg.coordinator, "--num-processes": cfg.num_processes,
+              "--process-id": cfg.process_id}
+    missing = [flag for flag, value in launch.items() if value is None]
+    if distributed_requested(cfg) and missing:
+        given = [flag for flag in launch if flag not in missing]
+        raise ConfigError(f"{' and '.join(given)} given without {' and '.join(missing)}: a "
+                          "multi-host run needs all three (or --distributed True to let JAX "
+                          "detect the rest from the cluster)")
+
+
+def _positive(value) -> bool:
+    return value > 0 and math.isfinite(value)
+
+
+def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) -> None:
+    """ConfigError for settings the trainer would reject with an assertion or worse.
+
+    ``local_devices``: devices this process sees; ``processes``: processes in the run.
+    """
+    p, e = cfg.ppo, cfg.env
+    flag = lambda name: "--" + name.replace("_", "-")
+    for name in ("num_envs", "num_timesteps", "unroll_length", "batch_size", "num_minibatches",
+                 "num_updates_per_batch"):
+        if getattr(p, name) <= 0:
+            raise ConfigError(f"{flag(name)} must be positive, got {getattr(p, name)}")
+    if cfg.eval_episodes < 1:
+        raise ConfigError(f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")
+    if cfg.devices is not None and cfg.devices < 1:
+        raise ConfigError(f"--devices must be at least 1, got {cfg.devices}")
+    if cfg.devices is not None and cfg.devices > local_devices:
+        raise ConfigError(f"--devices {cfg.devices} asked for, but only {local_devices} "
+                          f"{backend} device(s) are visible")
+    n_dev = device_count(cfg, local_devices, processes)
+    over = f"{n_dev} devices"
+    if processes > 1:
+        over += f" ({n_dev // processes} per process x {processes} processes)"
+    if p.num_envs % n_dev:
+        raise ConfigError(f"--num-envs {p.num_envs} does not divide evenly over {over}")
+    if (p.batch_size * p.num_minibatches) % p.num_envs:
+        raise ConfigError(f"--batch-size x --num-minibatches ({p.batch_size} x {p.num_minibatches}) "
+                          f"must be a multiple of --num-envs {p.num_envs}")
+    if p.batch_size % n_dev:  # each device's share is split into num_minibatches
+        raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {over}")
+    eval_envs = cfg.eval_episodes * (len(e.tasks) + 1)
+    if eval_envs % n_dev:
+        raise ConfigError(f"--eval-episodes {cfg.eval_episodes} x {len(e.tasks) + 1} tasks "
+                          f"({eval_envs} episodes) does not divide evenly over {over}")
+    if p.activation not in ACTIVATIONS:
+        raise ConfigError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {p.activation!r}")
+    if any(h <= 0 for h in p.hidden_sizes):
+        raise ConfigError(f"--hidden-sizes must be positive, got {' '.join(map(str, p.hidden_sizes))}")
+    if not _positive(p.learning_rate):
+        raise ConfigError(f"--learning-rate must be a positive number, got {p.learning_rate}")
+    if not 0 < p.discounting <= 1:
+        raise ConfigError(f"--discounting must be in (0, 1], got {p.discounting}")
+    if cfg.target_success is not None and not 0 <= cfg.target_success <= 1:
+        raise ConfigError(f"--target-success must be a fraction in [0, 1], got {cfg.target_success}")
+    for name in ("checkpoint_every", "progress_seconds"):
+        if not (getattr(cfg, name) >= 0 and math.isfinite(getattr(cfg, name))):
+            raise ConfigError(f"{flag(name)} must be 0 or more seconds, got {getattr(cfg, name)}")
+    if e.episode_length <= 0:
+        raise ConfigError(f"--episode-length must be positive, got {e.episode_length}")
+    for name in ("control_steps", "landing_steps"):
+        if getattr(e, name) < 1:
+            raise ConfigError(f"{flag(name)} must be at least 1, got {getattr(e, name)}")
+    for name in ("physics_dt", "control_dt", "action_limit", "boundary"):
+        if not _positive(getattr(e, name)):
+            raise ConfigError(f"{flag(name)} must be a positive number, got {getattr(e, name)}")
+    if substeps(e.control_dt, e.physics_dt) is None:
+        raise ConfigError(f"--physics-dt {e.physics_dt} must divide --control-dt {e.control_dt} into whole steps")
+    if not e.tasks:
+        raise ConfigError("--tasks holds no task: give speed and turn rate pairs, e.g. --tasks 0.1 0 0.2 0.5")
+    if not all(math.isfinite(x) for task in e.tasks for x in task):
+        raise ConfigError(f"--tasks must be finite numbers, got {e.tasks}")
+    if not all(x >= 0 and math.isfinite(x) for x in e.task_jitter):
+        raise ConfigError(f"--task-jitter must be two numbers >= 0 (m/s, rad/s), got "
+                          f"{' '.join(map(str, e.task_jitter))}")
+
+
+def device_count(cfg: TrainConfig, local_devices: int, processes: int) -> int:
+    """Devices the run trains on, over all processes."""
+    per_process = local_devices if cfg.devices is None else min(cfg.devices, local_devices)
+    return per_process * processes
+
+
+def substeps(control_dt: float, physics_dt: float) -> int | None:
+    """Physics steps per control step, or None when physics_dt does not divide control_dt."""
+    n = round(control_dt / physics_dt)
+    return n if n >= 1 and abs(n * physics_dt - control_dt) <= 1e-9 else None

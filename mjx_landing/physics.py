@@ -14,7 +14,7 @@ from brax import math as bmath
 from flax import struct
 from mujoco import mjx
 
-from mjx_landing import drive, models, pid
+from mjx_landing import config, drive, models, pid
 
 TOUCH_CATEGORIES = ("inner", "outer", "chassis", "floor")
 
@@ -45,8 +45,8 @@ def make_physics(
     mj_model: mujoco.MjModel | None = None,
 ) -> Physics:
     """Loads the scene with ``physics_dt`` and bundles it for ``control_step``."""
-    n_substeps = round(control_dt / physics_dt)
-    if n_substeps < 1 or abs(n_substeps * physics_dt - control_dt) > 1e-9:
+    n_substeps = config.substeps(control_dt, physics_dt)
+    if n_substeps is None:
         raise ValueError(
             f"physics_dt={physics_dt} must divide control_dt={control_dt} into whole substeps"
         )

@@ -1,137 +1,72 @@
-"""Brax PPO training of the landing policy: ``train(cfg)`` is the whole job.
+"""The training run, wired top to bottom: ``train(cfg)`` sets up, starts (or resumes), loops
+over training steps until the target, the step budget or a stop signal, and finishes.
 
-The run folder gets ``config.json``, ``metrics.jsonl`` (one JSON line per evaluation),
-``policy.npz`` (after every evaluation, written atomically) and Brax checkpoints.
+The stages, in the order they run: ``environments`` -> ``start`` (``programs.init`` or the
+newest readable checkpoint) -> ``loop`` (``programs.step``; a finished evaluation is
+scored, logged and may end the run; checkpoints on a timer) -> ``finish`` (policy,
+checkpoint, summary.json). The PPO maths is ``mjx_landing.ppo``; the run folder, its
+checkpoints, progress lines and signals each have their module.
 """
 
+import contextlib
 import dataclasses
-import functools
 import json
-import math
 import os
 import pathlib
-import shutil
 import signal
 import sys
-import threading
 import time
+from importlib import metadata
 
 import jax
 import numpy as np
-from brax.training.acme import running_statistics
-from brax.training.agents.ppo import checkpoint as ppo_checkpoint
-from brax.training.agents.ppo import networks as ppo_networks
-from brax.training.agents.ppo import train as ppo
 
-from mjx_landing import compat, export
+from mjx_landing import checkpoints, compat, distributed, export, ppo, progress, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
-from mjx_landing import wrappers
-from mjx_landing.config import TrainConfig
+from mjx_landing.config import ConfigError, TrainConfig, check
+
+FIXED_ON_RESUME = {"ppo": ("hidden_sizes", "activation", "normalize_observations", "num_envs"),
+                   "": ("eval_episodes",)}
+"""Settings a checkpoint's arrays depend on: a resumed run cannot change them."""
 
 
-class ConfigError(ValueError):
-    """A configuration a run cannot start with; its message is one line for the user."""
+@dataclasses.dataclass
+class Book:
+    """The host's side of the loop state, saved in each checkpoint's meta."""
 
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped ``train``: ``policy_path`` holds the policy of env step ``step``
-    (None if the run was stopped before its first policy). The message is one line."""
-
-    def __init__(self, step: int, policy_path, resume_dir=None):
-        self.step, self.policy_path = int(step), policy_path
-        text = f"interrupted at step {self.step:,}: "
-        text += f"policy saved to {policy_path}" if policy_path else "no policy yet, nothing saved"
-        if resume_dir is not None:
-            text += f"; continue with --resume {resume_dir} --out {resume_dir}"
-        super().__init__(text)
-
-
-class InterruptGuard:
-    """Ctrl-C (SIGINT) around ``ppo.train``, which is one blocking call.
-
-    The first SIGINT only asks to stop: the next ``policy_params_fn`` call (wrapped by
-    ``track``; Brax makes it after every training epoch, from Python, outside compiled
-    code) first saves the policy and checkpoint as usual, then raises KeyboardInterrupt.
-    A second SIGINT raises KeyboardInterrupt at once. Leaving the ``with`` block on a
-    KeyboardInterrupt writes the latest parameters seen to policy.npz again (a save the
-    interrupt cut short leaves the previous file) and raises ``TrainingInterrupted``.
-    """
-
-    def __init__(self, save_policy, policy_path, offset: int = 0, resume_dir=None, stream=sys.stderr):
-        self.save_policy = save_policy  # (global step, params) -> None
-        self.policy_path = policy_path
-        self.offset = int(offset)
-        self.resume_dir = resume_dir  # a folder --resume can continue (checkpoints written)
-        self.stream = stream
-        self.latest = None  # (global step, params) of the last policy_params_fn call
-        self.requested = False
-        self._installed = False
-        self._previous = None
-
-    def track(self, fn):
-        def policy_params_fn(step, make_policy, params):
-            self.latest = (self.offset + int(step), params)
-            fn(step, make_policy, params)
-            if self.requested:
-                raise KeyboardInterrupt
-        return policy_params_fn
-
-    def _on_sigint(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        try:
-            print("Ctrl-C: stopping after this epoch, once the policy is saved (Ctrl-C again: "
-                  "stop now with the last evaluation's policy)", file=self.stream, flush=True)
-        except RuntimeError:  # the stream was being written when the signal came
-            pass
-
-    @staticmethod
-    def _main_thread() -> bool:
-        return threading.current_thread() is threading.main_thread()
-
-    @staticmethod
-    def _set_sigint(handler):
-        """Installs ``handler`` and returns the one it replaced (SIG_DFL if set outside Python)."""
-        previous = signal.signal(signal.SIGINT, handler)
-        return signal.SIG_DFL if previous is None else previous
-
-    def __enter__(self):
-        if self._main_thread():
-            self._previous, self._installed = self._set_sigint(self._on_sigint), True
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if self._installed:
-            self._set_sigint(self._previous)
-            self._installed = False
-        if exc_type is None or not issubclass(exc_type, KeyboardInterrupt):
-            return False
-        if isinstance(exc, TrainingInterrupted):
-            return False
-        ignored = self._set_sigint(signal.SIG_IGN) if self._main_thread() else None
-        try:  # no further Ctrl-C may cut this save short
-            if self.latest is None:
-                raise TrainingInterrupted(self.offset, None) from None
-            step, params = self.latest
-            self.save_policy(step, params)
-            resumable = self.resume_dir is not None and step > self.offset
-            raise TrainingInterrupted(step, self.policy_path, self.resume_dir if resumable else None) from None
-        finally:
-            if ignored is not None:
-                self._set_sigint(ignored)
+    step: int = 0  # env steps trained
+    elapsed_s: float = 0.0  # the run's wall time when the checkpoint was written
+    metrics_rows: int = 0  # rows in metrics.jsonl
+    evaluations: int = 0  # finished evaluations
+    eval_step: int = 0  # env steps of the policy under evaluation
+    eval_began_s: float = 0.0  # the run's elapsed time when that evaluation began
+    target_step: int | None = None  # env steps of the policy that reached the target
+    target_s: float | None = None  # the run's elapsed time when that was seen
 
 
 @dataclasses.dataclass
 class TrainResult:
     run_dir: pathlib.Path
-    params: tuple  # (normalizer, policy, value) as Brax returns them
-    make_policy: object
-    metrics: dict
+    params: tuple  # (normaliser, policy, value) of the final learner
     steps: int
+    summary: dict
+    stopped_by: int | None  # the signal that stopped the run, if one did
 
 
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    cfg: TrainConfig
+    env: landing_env.LandingEnv  # the unwrapped training env
+    programs: ppo.Programs
+    lead: bool  # this process writes the run folder
+    devices: int  # over all processes
+    local_devices: int
+    steps_per_update: int  # env steps of one training step, all devices
+    num_eval_envs: int
+
+
+# --- Set-up -----------------------------------------------------------------------------------
 def resolve_env_config(cfg: TrainConfig):
     """The environment config with the shaping discount tied to PPO's when unset."""
     if cfg.env.shaping_discount is None:
@@ -139,178 +74,35 @@ def resolve_env_config(cfg: TrainConfig):
     return cfg.env
 
 
-def distributed_requested(cfg: TrainConfig) -> bool:
-    """True when ``cfg`` asks for a multi-process run (jax.distributed.initialize)."""
-    return bool(cfg.distributed or cfg.coordinator or cfg.num_processes is not None
-                or cfg.process_id is not None)
-
-
-def validate_distributed(cfg: TrainConfig) -> None:
-    """ConfigError for multi-host settings that cannot work; touches no JAX backend."""
-    if cfg.coordinator is not None:
-        host, sep, port = cfg.coordinator.rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"--coordinator must be HOST:PORT (process 0's address and a free "
-                              f"port, e.g. 10.0.0.1:1234), got {cfg.coordinator!r}")
-    if cfg.num_processes is not None and cfg.num_processes < 1:
-        raise ConfigError(f"--num-processes must be at least 1, got {cfg.num_processes}")
-    if cfg.process_id is not None and cfg.process_id < 0:
-        raise ConfigError(f"--process-id must be 0 or more, got {cfg.process_id}")
-    if (cfg.process_id is not None and cfg.num_processes is not None
-            and cfg.process_id >= cfg.num_processes):
-        raise ConfigError(f"--process-id {cfg.process_id} must be below --num-processes "
-                          f"{cfg.num_processes} (ids run from 0)")
-    if cfg.distributed:
-        return  # JAX detects whatever is left unset
-    missing = [flag for flag, value in (("--coordinator", cfg.coordinator),
-                                        ("--num-processes", cfg.num_processes),
-                                        ("--process-id", cfg.process_id)) if value is None]
-    if distributed_requested(cfg) and missing:
-        given = [f for f in ("--coordinator", "--num-processes", "--process-id") if f not in missing]
-        raise ConfigError(f"{' and '.join(given)} given without {' and '.join(missing)}: a "
-                          "multi-host run needs all three (or --distributed True to let JAX "
-                          "detect the rest from the cluster)")
-
-
-def init_distributed(cfg: TrainConfig) -> bool:
-    """Calls ``jax.distributed.initialize`` when ``cfg`` asks for a multi-process run.
-
-    Must run before anything touches a JAX backend (``validate`` does:
-    ``jax.local_device_count``); ``train`` calls it first. True if JAX's distributed
-    system is up (now or already), False for a single-process run. Raises ConfigError
-    (one line) for bad settings or when the initialisation fails.
-    """
-    validate_distributed(cfg)
-    if not distributed_requested(cfg):
-        return False
-    if jax.distributed.is_initialized():  # a second train() in the same process
-        return True
-    try:
-        jax.distributed.initialize(coordinator_address=cfg.coordinator,
-                                   num_processes=cfg.num_processes, process_id=cfg.process_id)
-    except (RuntimeError, ValueError, TypeError) as e:
-        reason = " ".join(str(e).split()) or type(e).__name__
-        hint = ""
-        if cfg.distributed and cfg.coordinator is None and "coordinator" in reason.lower():
-            hint = (" (no Slurm, Open MPI or TPU cluster and no JAX_COORDINATOR_ADDRESS found: "
-                    "give --coordinator, --num-processes and --process-id)")
-        raise ConfigError(f"jax.distributed.initialize failed: {reason}{hint}") from None
-    return True
-
-
-def is_lead_process() -> bool:
-    """True on the process that writes the run folder: process 0 (the only process of a
-    run without jax.distributed)."""
-    return jax.process_index() == 0
-
-
-def device_count(cfg: TrainConfig) -> int:
-    local = jax.local_device_count()
-    if cfg.devices is None:
-        return local * jax.process_count()
-    return min(cfg.devices, local) * jax.process_count()
-
-
-def validate(cfg: TrainConfig) -> None:
-    """Raises ConfigError for settings Brax would reject with an assertion or worse.
-
-    Starts a JAX backend (it counts devices): call ``init_distributed`` before it, which
-    also checks the multi-host settings (``validate_distributed``).
-    """
-    p = cfg.ppo
-    for name in ("num_envs", "num_timesteps", "unroll_length", "batch_size", "num_minibatches",
-                 "num_updates_per_batch", "num_eval_envs"):
-        if getattr(p, name) <= 0:
-            raise ConfigError(f"--{name.replace('_', '-')} must be positive, got {getattr(p, name)}")
-    if p.num_evals < 1:
-        raise ConfigError(f"--num-evals must be at least 1, got {p.num_evals}")
-    if cfg.devices is not None and cfg.devices < 1:
-        raise ConfigError(f"--devices must be at least 1, got {cfg.devices}")
-    if cfg.devices is not None and cfg.devices > jax.local_device_count():
-        raise ConfigError(
-            f"--devices {cfg.devices} asked for, but only {jax.local_device_count()} "
-            f"{jax.default_backend()} device(s) are visible"
-        )
-    n_dev = device_count(cfg)
-    over = f"{n_dev} devices"
-    if jax.process_count() > 1:
-        over += f" ({n_dev // jax.process_count()} per process x {jax.process_count()} processes)"
-    if p.num_envs % n_dev:
-        raise ConfigError(f"--num-envs {p.num_envs} does not divide evenly over {over}")
-    if (p.batch_size * p.num_minibatches) % p.num_envs:
-        raise ConfigError(
-            f"--batch-size x --num-minibatches ({p.batch_size} x {p.num_minibatches}) "
-            f"must be a multiple of --num-envs {p.num_envs}"
-        )
-    if p.batch_size % n_dev:  # Brax splits each device's share into num_minibatches
-        raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {over}")
-    if p.activation not in ("relu", "tanh", "swish"):
-        raise ConfigError(f"--activation must be relu, tanh or swish, got {p.activation!r}")
-    if any(h <= 0 for h in p.hidden_sizes):
-        raise ConfigError(f"--hidden-sizes must be positive, got {' '.join(map(str, p.hidden_sizes))}")
-    if not (p.learning_rate > 0 and math.isfinite(p.learning_rate)):
-        raise ConfigError(f"--learning-rate must be a positive number, got {p.learning_rate}")
-    if not 0 < p.discounting <= 1:
-        raise ConfigError(f"--discounting must be in (0, 1], got {p.discounting}")
-    e = cfg.env
-    if cfg.env.episode_length <= 0:
-        raise ConfigError(f"--episode-length must be positive, got {cfg.env.episode_length}")
-    for name in ("control_steps", "landing_steps"):
-        if getattr(e, name) < 1:
-            raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(e, name)}")
-    for name in ("physics_dt", "control_dt", "action_limit", "boundary"):
-        value = getattr(e, name)
-        if not (value > 0 and math.isfinite(value)):
-            raise ConfigError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
-    substeps = round(e.control_dt / e.physics_dt)
-    if substeps < 1 or abs(substeps * e.physics_dt - e.control_dt) > 1e-9:
-        raise ConfigError(f"--physics-dt {e.physics_dt} must divide --control-dt {e.control_dt} into whole steps")
-    if not e.tasks:
-        raise ConfigError("--tasks holds no task: give speed and turn rate pairs, e.g. --tasks 0.1 0 0.2 0.5")
-    if not all(math.isfinite(x) for task in e.tasks for x in task):
-        raise ConfigError(f"--tasks must be finite numbers, got {e.tasks}")
-    if not all(x >= 0 and math.isfinite(x) for x in e.task_jitter):
-        raise ConfigError(f"--task-jitter must be two numbers >= 0 (m/s, rad/s), got "
-                          f"{' '.join(map(str, e.task_jitter))}")
-
-
-def prepare_run_dir(out: str) -> pathlib.Path:
-    """Creates the run folder and proves it writable, or raises ConfigError."""
-    run_dir = pathlib.Path(out).expanduser()
-    problem = export.writable_folder(run_dir)
-    if problem:
-        raise ConfigError(f"cannot write to output folder {run_dir}: {problem}")
-    return run_dir
+def environments(cfg: TrainConfig):
+    """(the training env, it wrapped for training, the evaluation env wrapped alike): the
+    evaluation's tasks are the training tasks, exact, and then the unseen one."""
+    env = landing_env.LandingEnv(cfg.env)
+    judged = dataclasses.replace(cfg.env, tasks=(*cfg.env.tasks, C.UNSEEN_TASK), task_jitter=(0.0, 0.0))
+    wrap = lambda e: wrappers.wrap_for_training(e, cfg.env.episode_length)
+    return env, wrap(env), wrap(landing_env.LandingEnv(judged, physics=env.physics))
 
 
 def enable_compile_cache(path: str) -> None:
-    """Turns on JAX's persistent compilation cache (compile time dominates small runs)."""
+    """Turns on JAX's persistent compilation cache (compile time dominates short runs)."""
     if path:
         jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(path).expanduser()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-def network_factory(cfg: TrainConfig):
-    activation = {"relu": jax.nn.relu, "tanh": jax.nn.tanh, "swish": jax.nn.swish}[cfg.ppo.activation]
-    return functools.partial(
-        ppo_networks.make_ppo_networks,
-        policy_hidden_layer_sizes=cfg.ppo.hidden_sizes,
-        value_hidden_layer_sizes=cfg.ppo.hidden_sizes,
-        activation=activation,
-    )
-
-
 def library_versions() -> dict[str, str]:
-    from importlib import metadata
-
-    names = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy")
     out = {}
-    for name in names:
+    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy"):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             out[name] = "absent"
     return out
+
+
+def device_info(devices: int) -> dict:
+    first = jax.devices()[0]
+    return {"kind": first.device_kind, "platform": first.platform, "count": devices}
 
 
 def policy_metadata(cfg: TrainConfig, env) -> dict:
@@ -332,386 +124,299 @@ def policy_metadata(cfg: TrainConfig, env) -> dict:
     }
 
 
-def _format_duration(seconds: float) -> str:
-    seconds = int(max(seconds, 0))
-    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+def setup(cfg: TrainConfig) -> Setup:
+    """Checks ``cfg`` against the devices there are and builds the env and programs."""
+    check(cfg, jax.local_device_count(), jax.process_count(), jax.default_backend())
+    cfg = dataclasses.replace(cfg, env=resolve_env_config(cfg))
+    local = distributed.local_devices(cfg)
+    devices = local * jax.process_count()
+    env, train_env, eval_env = environments(cfg)
+    num_eval_envs = cfg.eval_episodes * (len(cfg.env.tasks) + 1)
+    programs = ppo.make_programs(train_env, eval_env, cfg.ppo, num_envs=cfg.ppo.num_envs,
+                                 num_eval_envs=num_eval_envs, num_eval_tasks=len(cfg.env.tasks) + 1,
+                                 devices=devices)
+    p = cfg.ppo
+    return Setup(cfg, env, programs, distributed.is_lead(), devices, local,
+                 p.batch_size * p.num_minibatches * p.unroll_length, num_eval_envs)
 
 
-class CompileClock:
-    """Adds up JAX's compile-time events while it is entered (a context manager).
-
-    Tracing, lowering to MLIR, XLA compilation and reads from the persistent compilation
-    cache are what a run spends before its first step; ``summary()`` says how long each took.
-    """
-
-    EVENTS = {
-        "/jax/core/compile/jaxpr_trace_duration": "trace",
-        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
-        "/jax/core/compile/backend_compile_duration": "xla",
-        "/jax/compilation_cache/cache_retrieval_time_sec": "cache",
-    }
-
-    def __init__(self):
-        self.seconds = dict.fromkeys(self.EVENTS.values(), 0.0)
-        self.cache_hits = 0
-
-    def _on_duration(self, event, duration, **_):
-        key = self.EVENTS.get(event)
-        if key is not None:
-            self.seconds[key] += float(duration)
-
-    def _on_event(self, event, **_):
-        if event == "/jax/compilation_cache/cache_hits":
-            self.cache_hits += 1
-
-    def __enter__(self):
-        jax.monitoring.register_event_duration_secs_listener(self._on_duration)
-        jax.monitoring.register_event_listener(self._on_event)
-        return self
-
-    def __exit__(self, *exc):
-        jax.monitoring.unregister_event_duration_listener(self._on_duration)
-        jax.monitoring.unregister_event_listener(self._on_event)
-        return False
-
-    @property
-    def total(self) -> float:
-        return sum(self.seconds.values())
-
-    def summary(self) -> str:
-        s = self.seconds
-        return (f"{self.total:.1f} s compiling (XLA {s['xla']:.1f} s, tracing and lowering "
-                f"{s['trace'] + s['lower']:.1f} s, {self.cache_hits} program(s) read from the "
-                f"persistent cache in {s['cache']:.1f} s)")
-
-
-class RunLogger:
-    """Progress lines on stdout, one JSON line per evaluation in metrics.jsonl and, given a
-    TensorBoard ``writer``, every metric as a scalar.
-
-    Brax calls ``progress`` after every evaluation (``eval/...`` and ``training/...``
-    metrics) and, with ``log_training_metrics``, in between from inside the compiled
-    training loop (``episode/...``: the training episodes finished since the last line).
-    Brax counts env steps from 0 in every ``ppo.train`` call; ``step_offset`` (the restored
-    checkpoint's step on resume) makes every logged step global, and ``elapsed_offset``
-    continues the run's ``elapsed_s``.
-    """
-
-    def __init__(self, run_dir: pathlib.Path, total_steps: int, stream=sys.stdout,
-                 step_offset: int = 0, elapsed_offset: float = 0.0, writer=None, clock=None,
-                 write: bool = True):
-        self.metrics_path = run_dir / "metrics.jsonl"
-        self.write = write  # False: metrics.jsonl is another process's to write
-        self.total = total_steps
-        self.stream = stream
-        self.start = time.time()
-        self.step_offset = int(step_offset)
-        self.elapsed_offset = float(elapsed_offset)
-        self.writer = writer
-        self.clock = clock
-        self.last_success = float("nan")
-        self.last_eval_step = None
-        self.compiled = False
-        self._anchor = None  # (time, step) of the first line after compilation: ETA base
-        self._logged = set()
-        if self.metrics_path.exists():
-            self._logged = {json.loads(line)["step"] for line in self.metrics_path.read_text().splitlines() if line}
-
-    def say(self, text: str) -> None:
-        print(text, file=self.stream, flush=True)
-
-    def progress(self, step: int, metrics: dict) -> None:
-        now = time.time()
-        elapsed = now - self.start
-        step = int(step) + self.step_offset
-        training = any(k.startswith("episode/") for k in metrics)
-        if not training and "eval/episode_landed" in metrics:
-            self.last_success = float(metrics["eval/episode_landed"])
-            self.last_eval_step = step
-            if step not in self._logged and self.write:
-                self._logged.add(step)
-                self._append_jsonl(step, self.elapsed_offset + elapsed, metrics)
-        if self.writer is not None:
-            for k, v in metrics.items():
-                self.writer.add_scalar(k, float(np.asarray(v)), step)
-            if not training:
-                self.writer.flush()
-        if step > self.step_offset and not self.compiled:
-            self.compiled = True
-            detail = f"; {self.clock.summary()}" if self.clock is not None else ""
-            self.say(f"compiled: the first training steps ran {elapsed:.1f} s after the start{detail}")
-        if step > self.step_offset and self._anchor is None:
-            self._anchor = (now, step)
-        if training:
-            rate = float(metrics.get("episode/sps", 0.0))
-        else:
-            rate = float(metrics.get("training/sps", metrics.get("steps_per_second", 0.0)))
-        frac = min(step / self.total, 1.0) if self.total else 1.0
-        eta = float("nan")
-        if self._anchor is not None and step > self._anchor[1]:
-            eta = (self.total - step) * (now - self._anchor[0]) / (step - self._anchor[1])
-        elif step >= self.total:
-            eta = 0.0
-        eta_txt = _format_duration(eta) if math.isfinite(eta) else "?"
-        if training:
-            what = (f"training episodes: success {100 * float(metrics.get('episode/landed', math.nan)):.1f}%, "
-                    f"reward {float(metrics.get('episode/sum_reward', math.nan)):.2f}")
-        else:
-            what = f"eval success {100 * self.last_success:.1f}%"
-            if "eval/episode_reward" in metrics:
-                what += f", reward {float(metrics['eval/episode_reward']):.2f}"
-        self.say(
-            f"[{100 * frac:5.1f}%] step {step:,}/{self.total:,} | {rate:,.0f} steps/s | "
-            f"elapsed {_format_duration(elapsed)} | ETA {eta_txt} | {what}"
-        )
-
-    def _append_jsonl(self, step: int, elapsed: float, metrics: dict) -> None:
-        row = {"step": int(step), "elapsed_s": round(elapsed, 3)}
-        row.update({k: float(np.asarray(v)) for k, v in metrics.items()})
-        with open(self.metrics_path, "a") as f:
-            f.write(json.dumps(row) + "\n")
-
-
-CHECKPOINTS = "checkpoints"
-ARCHITECTURE = ("hidden_sizes", "activation", "normalize_observations")
-"""PPOConfig fields a checkpoint fixes: a resumed run cannot change them."""
-
-
-def checkpoints(run_dir) -> list[tuple[int, pathlib.Path]]:
-    """The run's complete checkpoints as (step, folder), oldest first."""
-    root = pathlib.Path(run_dir) / CHECKPOINTS
-    if not root.is_dir():
-        return []
-    return sorted((int(p.name), p) for p in root.iterdir() if p.is_dir() and p.name.isdigit())
-
-
-def save_checkpoint(run_dir: pathlib.Path, step: int, params, config) -> pathlib.Path:
-    """Brax's PPO checkpoint of ``params`` (normaliser, policy, value) as
-    RUN_DIR/checkpoints/<step, 12 digits>; written beside it and renamed into place, so a
-    run killed while writing leaves no partial checkpoint behind to resume from."""
-    root = run_dir / CHECKPOINTS
-    root.mkdir(exist_ok=True)
-    staging = (root / ".incomplete").resolve()
-    shutil.rmtree(staging, ignore_errors=True)
-    ppo_checkpoint.save(staging, int(step), params, config)
-    final = root / f"{int(step):012d}"
-    shutil.rmtree(final, ignore_errors=True)
-    os.replace(staging / final.name, final)
-    shutil.rmtree(staging, ignore_errors=True)
-    return final
-
-
-@dataclasses.dataclass
-class ResumePoint:
-    """Where a resumed run starts: its latest checkpoint."""
-
-    step: int
-    path: pathlib.Path
-    params: tuple  # (normaliser, policy, value), as brax's checkpoint.load gives them
-    elapsed_s: float  # the run's elapsed_s at that step, from metrics.jsonl
-
-
-def _read_metrics(path: pathlib.Path) -> list[dict]:
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:  # a line cut short by a kill
-            pass
-    return rows
-
-
-def resume_point(cfg: TrainConfig, run_dir: pathlib.Path, write: bool = True) -> ResumePoint:
-    """Checks that ``cfg`` can continue the run in ``run_dir`` and loads its last checkpoint.
-
-    metrics.jsonl keeps the rows up to the checkpoint's step (later ones, if a run died
-    between writing them and its next checkpoint, are dropped: those steps are retrained);
-    ``write=False`` (processes other than 0) only reads.
-    """
+def check_resumable(cfg: TrainConfig, run_dir: pathlib.Path) -> None:
+    """ConfigError when ``cfg`` changes what the run's checkpoints hold."""
     try:
-        saved = json.loads((run_dir / "config.json").read_text())
+        saved = json.loads((run_dir / runfolder.CONFIG).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ConfigError(f"--resume {cfg.resume}: cannot read its config.json ({e})") from None
-    now = json.loads(json.dumps(dataclasses.asdict(cfg.ppo)))
-    for name in ARCHITECTURE:
-        if name in saved.get("ppo", {}) and saved["ppo"][name] != now[name]:
-            raise ConfigError(
-                f"--{name.replace('_', '-')} {now[name]} differs from the resumed run's "
-                f"{saved['ppo'][name]}: its checkpoint holds another network"
-            )
-    found = checkpoints(run_dir)
-    if not found:
-        raise ConfigError(
-            f"--resume {cfg.resume}: no checkpoint in {run_dir / CHECKPOINTS} (a run writes one "
-            "at each evaluation after step 0)"
-        )
-    step, path = found[-1]
-    params = tuple(ppo_checkpoint.load(path.resolve()))
-    metrics_path = run_dir / "metrics.jsonl"
-    rows = [r for r in _read_metrics(metrics_path) if r.get("step", math.inf) <= step]
-    if write:
-        text = "".join(json.dumps(r) + "\n" for r in rows)
-        export.atomic_write(metrics_path, lambda f: f.write(text.encode()))
-    return ResumePoint(step, path, params, float(rows[-1]["elapsed_s"]) if rows else 0.0)
+    now = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    for section, names in FIXED_ON_RESUME.items():
+        before = saved.get(section, {}) if section else saved
+        after = now[section] if section else now
+        for name in names:
+            if name in before and before[name] != after[name]:
+                raise ConfigError(f"--{name.replace('_', '-')} {after[name]} differs from the resumed "
+                                  f"run's {before[name]}: its checkpoint holds other arrays")
 
 
-def session_schedule(cfg: TrainConfig, done_steps: int) -> tuple[int, int]:
-    """(num_timesteps, num_evals) for ``ppo.train`` to train the steps left after
-    ``done_steps``, with about as many steps between evaluations as the whole run has."""
-    p = cfg.ppo
-    left = p.num_timesteps - done_steps
-    if done_steps == 0:
-        return p.num_timesteps, p.num_evals
-    epochs = max(1, math.ceil(max(p.num_evals - 1, 1) * left / p.num_timesteps))
-    return left, epochs + 1
+# --- Start ------------------------------------------------------------------------------------
+def host(tree):
+    """This process's share of a pmapped state, as numpy arrays (a leading device axis)."""
+    return jax.tree.map(lambda x: np.stack([np.asarray(s.data)[0] for s in x.addressable_shards]), tree)
 
 
-def steps_trained(p, num_timesteps: int, num_evals: int) -> int:
-    """Env steps one ``ppo.train(num_timesteps, num_evals)`` call runs: whole training
-    steps of batch_size x num_minibatches x unroll_length, as many per epoch as it takes
-    (Brax's defaults action_repeat = 1 and num_resets_per_eval = 0, as ``train`` uses)."""
-    per_training_step = p.batch_size * p.num_minibatches * p.unroll_length
-    epochs = max(num_evals - 1, 1)
-    return epochs * math.ceil(num_timesteps / (epochs * per_training_step)) * per_training_step
+def init_keys(s: Setup) -> tuple[jax.Array, jax.Array]:
+    """``programs.init``'s keys: one per local device (environments, exploration), and one
+    for the networks, the same on every process."""
+    global_key, local_key = jax.random.split(jax.random.PRNGKey(s.cfg.seed))
+    return jax.random.split(jax.random.fold_in(local_key, jax.process_index()), s.local_devices), global_key
 
 
-def _write_json(path: pathlib.Path, obj) -> None:
-    export.atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2).encode()))
+def template(s: Setup):
+    """The shapes and dtypes of the loop state (no compile): what a checkpoint must hold."""
+    return jax.eval_shape(s.programs.init, *init_keys(s))
 
 
-def train(cfg: TrainConfig, stream=sys.stdout) -> TrainResult:
-    """Runs Brax PPO on the landing env as ``cfg`` says and fills the run folder.
+def start(s: Setup, run_dir: pathlib.Path, say) -> tuple[ppo.LoopState, Book, bool]:
+    """A fresh state from the seed (True: its evaluation is still to begin), or the newest
+    readable checkpoint's (``cfg.resume``).
+
+    On several hosts each process holds other environments, and only process 0's are in
+    a checkpoint: a resumed multi-host run restores the learner and the PRNG key, and draws
+    its environments and evaluation afresh.
+    """
+    keys = init_keys(s)
+    if not s.cfg.resume:
+        return s.programs.init(*keys), Book(), True
+    try:
+        saved, meta, path = checkpoints.load_latest(
+            run_dir, template(s), lambda line: print(line, file=sys.stderr, flush=True))
+    except checkpoints.CheckpointError as e:
+        raise ConfigError(f"--resume {s.cfg.resume}: {e}") from None
+    book = Book(**meta["book"])
+    if jax.process_count() > 1:
+        fresh = s.programs.begin_evaluation(s.programs.init(*keys))
+        state = fresh.replace(learner=ppo.to_devices(saved.learner))
+        what = "learner restored, environments drawn afresh (several hosts)"
+    else:
+        state = ppo.to_devices(saved)
+        what = ("policy, value function, Adam state, normaliser, environments, evaluation in "
+                "flight and PRNG key restored")
+    if s.lead:
+        runfolder.keep_metrics(run_dir / runfolder.METRICS, book.metrics_rows)
+    say(f"resuming {run_dir} from checkpoint {path.name} (step {book.step:,}): {what}")
+    return state, book, False
+
+
+# --- The loop ---------------------------------------------------------------------------------
+class Run:
+    """One process's run of the loop: the state, the host's book and what it writes."""
+
+    def __init__(self, s: Setup, run_dir: pathlib.Path, state, book: Book, report: progress.Progress,
+                 clock: progress.CompileClock, writes):
+        self.s, self.run_dir, self.state, self.book = s, run_dir, state, book
+        self.report, self.clock, self.writes = report, clock, writes
+        self.meta = policy_metadata(s.cfg, s.env)
+        self.train_s = 0.0  # seconds of training steps in this process, compiling left out
+        self.trained = 0  # env steps trained in this process
+        self.checkpointed = time.time()
+        self.compiling_calls = {"training_step": 0, "begin_evaluation": 0}  # > 1: built again
+
+    def _call(self, name: str, *args):
+        built = self.clock.built
+        out = getattr(self.s.programs, {"training_step": "step"}.get(name, name))(*args)
+        self.compiling_calls[name] += self.clock.built > built
+        return out
+
+    def begin_evaluation(self) -> None:
+        self.state = self._call("begin_evaluation", self.state)
+        self.book.eval_step, self.book.eval_began_s = self.book.step, self.report.elapsed()
+
+    def save_policy(self, params, step: int) -> None:
+        if self.s.lead:
+            with self.writes(self.book.step):
+                export.save_policy(self.run_dir / runfolder.POLICY, params[0], params[1],
+                                   {**self.meta, "env_steps": int(step)})
+
+    def save_checkpoint(self) -> None:
+        if self.s.lead:
+            with self.writes(self.book.step):
+                book = {**dataclasses.asdict(self.book), "elapsed_s": self.report.elapsed()}
+                checkpoints.save(self.run_dir, self.book.step, host(self.state), {"book": book})
+        self.checkpointed = time.time()
+
+    def step(self, hyper, stop_request: bool) -> ppo.StepReport:
+        """One training step; returns its report (the host waits for it)."""
+        built = self.clock.total
+        t = time.time()
+        requests = np.full((self.s.local_devices,), stop_request)
+        self.state, report = self._call("training_step", self.state, hyper, requests)
+        report = jax.device_get(ppo.first(report))
+        self.train_s += time.time() - t - (self.clock.total - built)
+        self.book.step += self.s.steps_per_update
+        self.trained += self.s.steps_per_update
+        return report
+
+    def finished_evaluation(self, report: ppo.StepReport) -> bool:
+        """Scores a finished evaluation, logs it, saves its policy; True if it reached the
+        target. Then the next evaluation begins (unless the target ends the run)."""
+        book, cfg = self.book, self.s.cfg
+        row = progress.evaluation_scores(report.evaluation, len(cfg.env.tasks))
+        seconds = self.report.elapsed() - book.eval_began_s
+        row.update({"eval/seconds": seconds, "eval/seen_at_step": book.step,
+                    "training/sps": self.trained / self.train_s if self.train_s else 0.0,
+                    **{f"training/{k}": float(v) for k, v in report.losses.items()}})
+        if self.s.lead:
+            with self.writes(book.step):
+                runfolder.append_metrics(self.run_dir / runfolder.METRICS,
+                                         {"step": book.eval_step, "elapsed_s": round(self.report.elapsed(), 3), **row})
+        book.metrics_rows += 1
+        self.report.evaluation(book.step, book.eval_step, row, seconds)
+        book.evaluations += 1
+        self.save_policy(ppo.first(self.state.evaluation.policy), book.eval_step)
+        per_task = [row[f"eval/task{i}/landed"] for i in range(len(cfg.env.tasks))]
+        if cfg.target_success is not None and min(per_task) >= cfg.target_success:
+            book.target_step, book.target_s = book.eval_step, self.report.elapsed()
+            return True
+        self.begin_evaluation()
+        return False
+
+
+def loop(run: Run, stop: signals.StopRequest) -> int | None:
+    """Training steps until the step budget, the target or a stop signal; returns the
+    signal that stopped it (None otherwise)."""
+    s, book = run.s, run.book
+    hyper = ppo.hyper(s.cfg.ppo)
+    first = True
+    while book.step < s.cfg.ppo.num_timesteps:
+        report = run.step(hyper, stop.requested)
+        if first:
+            run.report.started(book.step, run.clock.summary())
+            if not s.cfg.resume:  # the first evaluation began with the first step, not the compile
+                book.eval_began_s = run.report.elapsed() - run.train_s
+            first = False
+        run.report.training(book.step, report.episodes, report.losses)
+        if int(report.evaluation_running) == 0 and run.finished_evaluation(report):
+            return None
+        if bool(report.stop) or (stop.requested and jax.process_count() == 1):
+            return stop.signum if stop.signum is not None else int(signal.SIGTERM)
+        if s.cfg.checkpoint_every and time.time() - run.checkpointed >= s.cfg.checkpoint_every:
+            run.save_checkpoint()
+    return None
+
+
+# --- Finish -----------------------------------------------------------------------------------
+def summary(run: Run, started: float, stopped_by: int | None) -> dict:
+    s, book, clock = run.s, run.book, run.clock
+    cfg = s.cfg
+    eval_share = s.num_eval_envs / (cfg.ppo.num_envs + s.num_eval_envs)
+    return {
+        "target_success": cfg.target_success,
+        "target_reached": book.target_step is not None,
+        "time_to_target_s": None if book.target_s is None else round(book.target_s, 2),
+        "steps_to_target": book.target_step,
+        "steps": book.step,
+        "evaluations": book.evaluations,
+        "wall_s": round(time.time() - started, 2),
+        "compile_s": round(clock.total, 2),
+        "train_s": round(run.train_s, 2),
+        "eval_s": round(run.train_s * eval_share, 2),
+        "eval_s_note": (f"evaluation episodes ride in the training batch: {s.num_eval_envs} of "
+                        f"{cfg.ppo.num_envs + s.num_eval_envs} environments, that share of train_s"),
+        "env_steps_per_s": round(run.trained / run.train_s, 1) if run.train_s else None,
+        "programs_built": clock.programs,
+        "compiling_calls": run.compiling_calls,
+        "stopped_by": None if stopped_by is None else signal.Signals(stopped_by).name,
+        "resumed": bool(cfg.resume),
+        "device": device_info(s.devices),
+        "num_envs": cfg.ppo.num_envs,
+        "seed": cfg.seed,
+        "versions": library_versions(),
+    }
+
+
+def finish(run: Run, started: float, stopped_by: int | None) -> dict:
+    """Writes the final policy (the one that reached the target, else the last), a
+    checkpoint and summary.json."""
+    book = run.book
+    if book.target_step is None:  # else policy.npz holds the policy that reached it
+        learner = ppo.first(run.state.learner)
+        run.save_policy((learner.normalizer, learner.params.policy), book.step)
+    run.save_checkpoint()
+    result = summary(run, started, stopped_by)
+    if run.s.lead:
+        with run.writes(book.step):
+            runfolder.write_json(run.run_dir / runfolder.SUMMARY, result)
+    return result
+
+
+def train(cfg: TrainConfig, stream=sys.stdout, started: float | None = None) -> TrainResult:
+    """Trains as ``cfg`` says and fills the run folder; ``started``: the process's start
+    (time.time(); default: now), from which times to target are counted.
 
     With ``cfg.resume`` it continues that run (its folder must be ``cfg.out``) from its
-    last checkpoint: policy, value function and observation normaliser are restored, the
-    step count continues; see docs/resume.md for what is not.
-
-    Multi-host (``cfg.coordinator``/``num_processes``/``process_id``/``distributed``):
-    ``jax.distributed.initialize`` comes first, every process trains its share of the
-    environments, and only process 0 writes the run folder (a resumed run's folder must be
-    readable by every process: each loads the checkpoint).
+    newest readable checkpoint. Multi-host: ``jax.distributed.initialize`` comes first,
+    every process trains its share of the environments, only process 0 writes.
     """
-    init_distributed(cfg)  # before validate: it starts the JAX backend
-    validate(cfg)
-    if cfg.resume and pathlib.Path(cfg.resume).expanduser().resolve() != pathlib.Path(cfg.out).expanduser().resolve():
+    started = time.time() if started is None else started
+    distributed.initialize(cfg)  # before anything starts a JAX backend
+    out = pathlib.Path(cfg.out).expanduser()
+    if cfg.resume and pathlib.Path(cfg.resume).expanduser().resolve() != out.resolve():
         raise ConfigError(f"--resume {cfg.resume} and --out {cfg.out} differ: a run continues in its own folder")
-    lead = is_lead_process()
-    run_dir = prepare_run_dir(cfg.out) if lead else pathlib.Path(cfg.out).expanduser()
-    resume = resume_point(cfg, run_dir, write=lead) if cfg.resume else None
-    enable_compile_cache(cfg.compile_cache)
-    compat.install()
-
-    env_cfg = resolve_env_config(cfg)
-    env = landing_env.LandingEnv(env_cfg)
-    cfg = dataclasses.replace(cfg, env=env_cfg)
-    metrics_path = run_dir / "metrics.jsonl"
-    if lead:
-        _write_json(run_dir / "config.json", dataclasses.asdict(cfg))
-    if resume is None and lead:
-        if metrics_path.exists():
-            metrics_path.unlink()
-        shutil.rmtree(run_dir / CHECKPOINTS, ignore_errors=True)  # the overwritten run's
-    offset = resume.step if resume else 0
-    p = cfg.ppo
-    num_timesteps, num_evals = session_schedule(cfg, offset)
-    factory = network_factory(cfg)
-    meta = policy_metadata(cfg, env)
-    policy_path = run_dir / "policy.npz"
-
-    def save_policy(step, params):
-        if not lead:  # Brax calls policy_params_fn once on every process, at step 0
-            return
-        export.save_policy(policy_path, params[0], params[1], {**meta, "env_steps": int(step)})
-
-    if not lead:  # the lead process prints the progress; this one says what it is
-        local = device_count(cfg) // jax.process_count()
-        print(f"process {jax.process_index()} of {jax.process_count()}: training on {local} "
-              f"local {jax.default_backend()} device(s); process 0 writes the run folder and "
-              "prints the progress", file=stream, flush=True)
+    s = setup(cfg)
+    run_dir = runfolder.prepare(cfg.out) if s.lead else out
+    if not s.lead:
+        print(f"process {jax.process_index()} of {jax.process_count()}: training on {s.local_devices} "
+              f"local {jax.default_backend()} device(s); process 0 writes the run folder and prints "
+              "the progress", file=stream, flush=True)
         stream = open(os.devnull, "w")  # noqa: SIM115 -- closed with the process
-    if resume is not None:
-        print(f"resuming {run_dir} from checkpoint {resume.path.name} (step {resume.step:,}): "
-              "policy, value function and observation normaliser restored; the Adam optimiser "
-              "state, environment states and PRNG stream start afresh", file=stream, flush=True)
-        if num_timesteps <= 0:
-            save_policy(resume.step, resume.params)
-            nets = factory(env.observation_size, env.action_size,
-                           preprocess_observations_fn=running_statistics.normalize)
-            print(f"nothing left to train: step {resume.step:,} >= --num-timesteps "
-                  f"{p.num_timesteps:,}; policy at {policy_path}", file=stream, flush=True)
-            return TrainResult(run_dir, resume.params, ppo_networks.make_inference_fn(nets), {},
-                               resume.step)
+    say = lambda text: print(text, file=stream, flush=True)
+    with runfolder.Lock(run_dir) if s.lead else contextlib.nullcontext():
+        if cfg.resume:
+            check_resumable(s.cfg, run_dir)
+        enable_compile_cache(cfg.compile_cache)
+        if s.lead:
+            runfolder.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))
+            if not cfg.resume:  # the folder's earlier run is replaced
+                for name in (runfolder.METRICS, runfolder.SUMMARY):
+                    (run_dir / name).unlink(missing_ok=True)
+                for _, old in checkpoints.listed(run_dir):
+                    old.unlink()
+        writer = None
+        if cfg.tensorboard and s.lead:
+            from tensorboardX import SummaryWriter
 
-    writer = None
-    if cfg.tensorboard and lead:
-        from tensorboardX import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir / "tensorboard"))
-    clock = CompileClock()
-    logger = RunLogger(run_dir, p.num_timesteps, stream, step_offset=offset,
-                       elapsed_offset=resume.elapsed_s if resume else 0.0, writer=writer, clock=clock,
-                       write=lead)
-    ckpt_config = ppo_checkpoint.network_config(
-        observation_size=env.observation_size, action_size=env.action_size,
-        normalize_observations=p.normalize_observations, network_factory=factory,
-    )
-
-    def on_params(step, make_policy, params):
-        save_policy(offset + int(step), params)
-        if int(step) > 0 and lead:  # local step 0: the initial (or just restored) parameters
-            save_checkpoint(run_dir, offset + int(step), params, ckpt_config)
-
-    guard = InterruptGuard(save_policy, policy_path, offset, resume_dir=run_dir)
-
-    logger.say(
-        f"training on {device_count(cfg)} {jax.default_backend()} device(s), {p.num_envs} envs, "
-        f"{num_timesteps:,} steps ({num_evals} evaluations); compiling (a minute or more on a CPU)..."
-    )
-    warning = compat.cpu_lapack_warning(p.num_envs // device_count(cfg), jax.default_backend())
-    if warning and lead:
-        print(warning, file=sys.stderr, flush=True)
-    try:
-        with clock, guard, jax.default_matmul_precision("highest"):
-            make_policy, params, metrics = ppo.train(
-                environment=env,
-                eval_env=landing_env.LandingEnv(dataclasses.replace(env_cfg, task_jitter=(0.0, 0.0))),
-                num_timesteps=num_timesteps,
-                max_devices_per_host=cfg.devices,
-                wrap_env_fn=wrappers.wrap_for_training,
-                episode_length=env_cfg.episode_length,
-                num_envs=p.num_envs,
-                unroll_length=p.unroll_length,
-                batch_size=p.batch_size,
-                num_minibatches=p.num_minibatches,
-                num_updates_per_batch=p.num_updates_per_batch,
-                learning_rate=p.learning_rate,
-                entropy_cost=p.entropy_cost,
-                discounting=p.discounting,
-                gae_lambda=p.gae_lambda,
-                clipping_epsilon=p.clipping_epsilon,
-                reward_scaling=p.reward_scaling,
-                max_grad_norm=p.max_grad_norm,
-                normalize_observations=p.normalize_observations,
-                network_factory=factory,
-                seed=(cfg.seed + offset) % 2**31,
-                num_evals=num_evals,
-                num_eval_envs=p.num_eval_envs,
-                deterministic_eval=True,
-                log_training_metrics=cfg.progress_lines > 0,
-                training_metrics_steps=max(1, math.ceil(num_timesteps / max(cfg.progress_lines, 1))),
-                progress_fn=logger.progress,
-                policy_params_fn=guard.track(on_params),
-                restore_params=resume.params if resume else None,
-            )
-    finally:
-        if writer is not None:
-            writer.close()
-    steps = logger.last_eval_step  # None on processes other than 0: Brax logs on process 0
-    if steps is None:
-        steps = offset + steps_trained(p, num_timesteps, num_evals)
-    save_policy(steps, params)
-    logger.say(f"done: {steps:,} steps in {_format_duration(time.time() - logger.start)} "
-               f"({clock.summary()}); policy at {policy_path}")
-    return TrainResult(run_dir, params, make_policy, metrics, steps)
+            writer = SummaryWriter(str(run_dir / "tensorboard"))
+        writes = lambda step: runfolder.writing(run_dir, step)
+        with progress.CompileClock() as clock, signals.StopRequest() as stop, \
+                jax.default_matmul_precision("highest"):
+            say(f"training on {s.devices} {jax.default_backend()} device(s), {cfg.ppo.num_envs} envs "
+                f"+ {s.num_eval_envs} evaluation episodes, up to {cfg.ppo.num_timesteps:,} steps"
+                + (f", stopping at {100 * cfg.target_success:g} % on every task" if cfg.target_success is not None else "")
+                + "; compiling (a minute or more on a CPU)...")
+            per_device = (cfg.ppo.num_envs + s.num_eval_envs) // s.devices
+            warning = compat.cpu_lapack_warning(per_device, jax.default_backend())
+            if warning and s.lead:
+                print(warning, file=sys.stderr, flush=True)
+            state, book, fresh = start(s, run_dir, say)
+            report = progress.Progress(cfg.ppo.num_timesteps, started, cfg.progress_seconds, stream,
+                                       elapsed_offset=book.elapsed_s, writer=writer)
+            run = Run(s, run_dir, state, book, report, clock, writes)
+            if fresh:  # builds it before the first step, not at the first evaluation's end
+                run.begin_evaluation()
+            stopped_by = None
+            try:
+                stopped_by = loop(run, stop)
+                result = finish(run, started, stopped_by)
+            finally:
+                if writer is not None:
+                    writer.close()
+    learner = jax.device_get(ppo.first(run.state.learner))
+    params = (learner.normalizer, learner.params.policy, learner.params.value)
+    if stopped_by is not None:
+        print(f"{signal.Signals(stopped_by).name}: stopped at step {book.step:,}; policy and checkpoint "
+              f"saved; continue with --resume {run_dir}", file=sys.stderr, flush=True)
+    else:
+        reached = (f"target reached by the policy of step {book.target_step:,} after "
+                   f"{progress.format_duration(book.target_s)}; " if book.target_step is not None else
+                   ("target not reached; " if cfg.target_success is not None else ""))
+        say(f"done: {book.step:,} steps in {progress.format_duration(time.time() - started)} "
+            f"({clock.summary()}); {reached}policy at {run_dir / runfolder.POLICY}")
+    return TrainResult(run_dir, params, book.step, result, stopped_by)

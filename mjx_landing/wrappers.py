@@ -15,7 +15,7 @@ from brax.envs.wrappers import training as brax_training
 PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
 
 
-def _batch_offset(batch_size: int):
+def batch_offset(batch_size: int):
     """Global index of this device's first environment (0 outside ``pmap``)."""
     try:
         device = jax.lax.axis_index(PMAP_AXIS)
@@ -46,7 +46,7 @@ class BalancedTaskVmap(base.Wrapper):
     def reset(self, rng: jax.Array) -> base.State:
         n = rng.shape[0]
         env = self.env.unwrapped
-        index = balanced_task_indices(n, env.num_tasks, _batch_offset(n))
+        index = balanced_task_indices(n, env.num_tasks, batch_offset(n))
         tasks = jittered_tasks(rng, env.task(index), env.config.task_jitter)  # (N, 2)
         return jax.vmap(env.reset_with_task)(rng, tasks)
 

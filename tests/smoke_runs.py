@@ -1,8 +1,8 @@
 """The suite's one smoke training run, shared by several test modules (see conftest.py).
 
-A smoke training subprocess is read line by line while it runs and SIGKILLed as soon as its
-first evaluation after step 0 is printed (a checkpoint is written before that); then
-``--resume`` finishes it. Tests of progress, resume, export and evaluation all read it.
+A smoke training subprocess, checkpointing after every training step, is read line by line
+while it runs and SIGKILLed as soon as its first evaluation is printed; then ``--resume``
+finishes it. Tests of progress, resume, export and evaluation all read it.
 """
 
 import json
@@ -13,18 +13,21 @@ import signal
 import subprocess
 import sys
 
-from mjx_landing import training
+from mjx_landing import checkpoints
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
-# smoke preset: 18 envs x 5 steps x 2 minibatches = 180 steps per update, 6 per epoch;
-# 3 evaluations: at steps 0, 1080 and 2160 (two epochs), a checkpoint at 1080 and 2160.
-# With the default preset's task jitter, so that it trains (and resumes) through Brax too.
+# smoke preset: 18 envs x 5 steps x 2 unrolls = 180 env steps per training step; its 20-step
+# episodes end after 2 training steps, so an evaluation finishes every 360 steps: the
+# evaluations of the policies of steps 0, 360, ..., 1800, the run ending at 2160.
+# With the default preset's task jitter, so that it trains (and resumes) with it too.
 TASK_JITTER = (0.05, 0.39)
-TRAIN = ("train.py", "--preset", "smoke", "--num-evals", "3", "--tensorboard", "True",
-         "--task-jitter", *map(str, TASK_JITTER), "--compile-cache", CACHE)
-EPOCH = 1080
+TRAIN = ("train.py", "--preset", "smoke", "--tensorboard", "True", "--progress-seconds", "0",
+         "--checkpoint-every", "0.000001", "--task-jitter", *map(str, TASK_JITTER), "--compile-cache", CACHE)
+STEP = 180  # env steps per training step
+EVALUATED = [0, 360, 720, 1080, 1440, 1800]  # the steps of the policies evaluated
+LAST = 2160
 PROGRESS = re.compile(r"step ([\d,]+)/([\d,]+) \|.*\| ETA (\d+:\d\d:\d\d|\?) \| (.*)$")
 
 
@@ -38,12 +41,12 @@ def _metrics(run_dir):
 
 
 def _checkpoint_steps(run_dir):
-    return [step for step, _ in training.checkpoints(run_dir)]
+    return [step for step, _ in checkpoints.listed(run_dir)]
 
 
 def start_killed_run(out):
     """A smoke training run, read line by line while it runs and SIGKILLed as soon as its
-    first evaluation after step 0 is printed (Brax writes the checkpoint before that)."""
+    first evaluation is printed (a checkpoint is written after every training step)."""
     proc = subprocess.Popen([sys.executable, *TRAIN, "--out", str(out)], cwd=ROOT, env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []  # (line, process still running when it was read)
@@ -51,7 +54,7 @@ def start_killed_run(out):
         for line in proc.stdout:
             lines.append((line.rstrip("\n"), proc.poll() is None))
             parsed = _steps(line)
-            if parsed and parsed[0] > 0 and parsed[3].startswith("eval"):
+            if parsed and parsed[3].startswith("eval"):
                 proc.send_signal(signal.SIGKILL)
                 break
     finally:
@@ -60,12 +63,13 @@ def start_killed_run(out):
         proc.wait(timeout=60)
         proc.stdout.close()
     return {"out": out, "lines": lines, "returncode": proc.returncode,
-            "metrics": _metrics(out), "checkpoints": _checkpoint_steps(out)}
+            "metrics": _metrics(out) if (out / "metrics.jsonl").exists() else [],
+            "checkpoints": _checkpoint_steps(out)}
 
 
 def resume_run(killed_run):
     out = killed_run["out"]
-    proc = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--progress-lines", "0"],
+    proc = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--progress-seconds", "5"],
                           cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
     return {"out": out, "stdout": proc.stdout}

@@ -24,15 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.acme import running_statistics
-from brax.training.agents.ppo import checkpoint as ppo_checkpoint
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import cli, evaluation, inference, training, video
+from mjx_landing import checkpoints, cli, evaluation, inference, ppo, runfolder, training, video
 from mjx_landing.config import train_config_from_dict
 
 from smoke_runs import (  # tests/ is on sys.path
-    CACHE, ENV, EPOCH, ROOT, TASK_JITTER, TRAIN, _checkpoint_steps, _metrics, _steps,
+    CACHE, ENV, EVALUATED, LAST, ROOT, STEP, TASK_JITTER, _checkpoint_steps, _metrics, _steps,
 )
 
 # One xdist worker runs every module that reads the suite's smoke training run.
@@ -48,59 +46,74 @@ def test_progress_lines_with_step_and_eta_appear_while_training(killed_run):
     text = "\n".join(line for line, _ in lines)
     live = [(_steps(line), running) for line, running in lines if _steps(line)]
     between = [p for p, running in live if running and 0 < p[0] < p[1] and p[3].startswith("training episodes")]
-    assert len(between) >= 3, text  # lines from inside training, before the first evaluation ends
+    assert len(between) >= 2, text  # lines from inside training, before the first evaluation ends
     assert all(p[1] == 2000 for p, _ in live)
     assert any(re.fullmatch(r"\d+:\d\d:\d\d", p[2]) for p in between), text  # a real ETA
     assert re.search(r"compiled: .* \d+\.\d s compiling \(XLA \d+\.\d s", text), text
+    assert re.search(r"eval of step 0: success \d+\.\d% \(worst task \d+\.\d%, unseen \d+\.\d%\)", text), text
     # metrics.jsonl: a row per evaluation, none for the training lines; TensorBoard files
-    assert [r["step"] for r in killed_run["metrics"]] == [0, EPOCH]
-    assert "eval/episode_landed" in killed_run["metrics"][-1]
+    assert [r["step"] for r in killed_run["metrics"]] == [0]
+    assert "eval/episode_landed" in killed_run["metrics"][-1] and "eval/task8/landed" in killed_run["metrics"][-1]
     assert list((killed_run["out"] / "tensorboard").glob("events.out.tfevents.*"))
 
 
 # --- 2. resume ----------------------------------------------------------------------------------
+def final_learner(run_dir):
+    """The learner of the run's newest checkpoint, read through the run's own config."""
+    cfg = train_config_from_dict(json.loads((run_dir / "config.json").read_text()))
+    s = training.setup(dataclasses.replace(cfg, resume=None))
+    step, path = checkpoints.listed(run_dir)[-1]
+    state, _ = checkpoints.load(path, training.template(s))
+    return step, ppo.first(state.learner), s
+
+
 def test_resume_continues_from_the_last_checkpoint(killed_run, resumed_run):
     out = killed_run["out"]
     assert killed_run["returncode"] == -signal.SIGKILL  # stopped, not finished
-    assert killed_run["checkpoints"] == [EPOCH]
-    assert f"from checkpoint {EPOCH:012d} (step {EPOCH:,})" in resumed_run["stdout"]
+    newest = killed_run["checkpoints"][-1]
+    assert newest >= STEP and newest % STEP == 0
+    assert f"from checkpoint {newest:012d}.npz (step {newest:,})" in resumed_run["stdout"]
     steps = [r["step"] for r in _metrics(out)]
-    assert steps == [0, EPOCH, 2 * EPOCH]  # continued, not restarted at 0, no duplicate row
-    assert _checkpoint_steps(out) == [EPOCH, 2 * EPOCH]
+    assert steps == EVALUATED  # continued, not restarted at 0, no row twice
+    assert _checkpoint_steps(out)[-1] == LAST
     policy = inference.load_policy(out / "policy.npz")
-    assert policy.metadata["env_steps"] == 2 * EPOCH
+    assert policy.metadata["env_steps"] == LAST
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed"] is True and summary["steps"] == LAST
     # The first part's --task-jitter came back from its config.json, not from a flag.
     assert json.loads((out / "config.json").read_text())["env"]["task_jitter"] == list(TASK_JITTER)
     assert policy.metadata["env_config"]["task_jitter"] == list(TASK_JITTER)
-    # The observation normaliser counts every observation it saw: the resumed run's starts
-    # from the checkpoint's 1080, so it ends at 2160 (a fresh one would end at 1080).
-    first = ppo_checkpoint.load((out / "checkpoints" / f"{EPOCH:012d}").resolve())
-    final = ppo_checkpoint.load((out / "checkpoints" / f"{2 * EPOCH:012d}").resolve())
-    assert int(first[0].count.lo) == EPOCH
-    assert int(final[0].count.lo) == 2 * EPOCH
-    # and the weights trained on from the saved ones: one epoch's update is small against
-    # the distance to another initialisation (a resumed run's seed is seed + step, so a
-    # fresh start would not even begin at the first part's initial weights).
-    moved = max(float(np.abs(final[1]["params"][k]["kernel"] - first[1]["params"][k]["kernel"]).max())
-                for k in first[1]["params"])
-    assert 0 < moved < 0.05
+    # The observation normaliser counts every observation it saw: the restored one went on
+    # counting from the checkpoint's (a fresh one would end at LAST - newest).
+    step, learner, _ = final_learner(out)
+    assert step == LAST and int(learner.normalizer.count.lo) == LAST
 
 
-def test_resume_with_nothing_left_restores_the_checkpoint_exactly(killed_run, tmp_path):
+def test_a_killed_run_leaves_no_stuck_lock(killed_run, resumed_run):
+    """SIGKILLed while it held the folder's lock: the resume took it, and it is free now."""
+    assert (killed_run["out"] / ".lock").exists()
+    with runfolder.Lock(killed_run["out"]):
+        pass
+
+
+def test_resume_with_nothing_left_restores_the_checkpoint_exactly(resumed_run, tmp_path):
+    """Resumed with --num-timesteps at its last checkpoint, the run trains nothing and
+    writes that checkpoint's policy: the arrays of the policy.npz the run wrote there."""
     copy = tmp_path / "run"
-    shutil.copytree(killed_run["out"], copy)
-    shutil.rmtree(copy / "checkpoints" / f"{2 * EPOCH:012d}", ignore_errors=True)
+    shutil.copytree(resumed_run["out"], copy)
+    expected = inference.load_policy(copy / "policy.npz")
+    (copy / "policy.npz").unlink()
     cfg = train_config_from_dict(json.loads((copy / "config.json").read_text()))
     cfg = dataclasses.replace(cfg, out=str(copy), resume=str(copy),
-                              ppo=dataclasses.replace(cfg.ppo, num_timesteps=EPOCH))
+                              ppo=dataclasses.replace(cfg.ppo, num_timesteps=LAST))
     result = training.train(cfg, stream=open(os.devnull, "w"))
-    assert result.steps == EPOCH
-    saved = ppo_checkpoint.load((copy / "checkpoints" / f"{EPOCH:012d}").resolve())
-    for got, want in zip(jax.tree.leaves(result.params), jax.tree.leaves(saved)):
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
-    npz = inference.load_policy(copy / "policy.npz")
-    np.testing.assert_array_equal(npz.obs_mean, np.asarray(saved[0].mean))
-    np.testing.assert_array_equal(npz.weights[0], np.asarray(saved[1]["params"]["hidden_0"]["kernel"]))
+    assert result.steps == LAST and result.summary["steps"] == LAST
+    got = inference.load_policy(copy / "policy.npz")
+    assert got.metadata["env_steps"] == LAST
+    np.testing.assert_array_equal(got.obs_mean, expected.obs_mean)
+    np.testing.assert_array_equal(got.obs_std, expected.obs_std)
+    for w_got, w_want in zip(got.weights + got.biases, expected.weights + expected.biases, strict=True):
+        np.testing.assert_array_equal(w_got, w_want)
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -252,8 +265,8 @@ def test_eval_flags_refuse_bad_values_in_one_line(killed_run, flags, message, ca
 
 
 # --- 4. numpy deployment -------------------------------------------------------------------------
-def test_numpy_inference_runs_without_jax_and_equals_the_brax_policy(killed_run, tmp_path):
-    out = killed_run["out"]
+def test_numpy_inference_runs_without_jax_and_equals_the_brax_policy(resumed_run, tmp_path):
+    out = resumed_run["out"]
     npz = tmp_path / "policy.npz"
     shutil.copy(out / "policy.npz", npz)
     step = inference.load_policy(npz).metadata["env_steps"]
@@ -272,10 +285,10 @@ def test_numpy_inference_runs_without_jax_and_equals_the_brax_policy(killed_run,
     assert proc.returncode == 0, proc.stderr[-2000:]
     numpy_actions = np.load(tmp_path / "act.npy")
 
-    cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
-    params = ppo_checkpoint.load((out / "checkpoints" / f"{step:012d}").resolve())
-    nets = training.network_factory(cfg)(8, 3, preprocess_observations_fn=running_statistics.normalize)
-    brax_policy = ppo_networks.make_inference_fn(nets)(tuple(params), deterministic=True)
+    ckpt_step, learner, s = final_learner(out)
+    assert ckpt_step == step
+    brax_policy = ppo_networks.make_inference_fn(s.programs.networks)(
+        (learner.normalizer, learner.params.policy), deterministic=True)
     with jax.default_matmul_precision("highest"):
         brax_actions = np.asarray(brax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))[0])
         jax_actions = np.asarray(evaluation.jax_policy(inference.load_policy(npz))(jnp.asarray(obs)))

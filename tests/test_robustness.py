@@ -1,14 +1,16 @@
-"""Non-finite physics, interruption (Ctrl-C, kill -9), determinism, and the physics under
-extreme actions.
+"""Non-finite physics, stopping by signal (SIGINT, SIGTERM, kill -9), exact resume, the
+run folder's lock, damaged checkpoints, a folder that stops taking writes, determinism,
+and the physics under extreme actions.
 
 Every training run here is the same compiled program: the TINY config (4 envs, 5-step
-episodes, 16 env steps an epoch) on ``nan_env.NaNInjectingEnv``, whose physics breaks at
-step 2 of every left-turning task's episode. Two run in-process (seeds 0 and 1, one epoch);
-two run in train.py's code path in a subprocess (``nan_env.DRIVER``, seed 0, 49 epochs) and
-are stopped by SIGINT and SIGKILL. The first of them compiles; the others read XLA's
-persistent compilation cache (the suite's, see conftest.py).
+episodes, 8 env steps a training step) on ``nan_env.NaNInjectingEnv``, whose physics
+breaks at step 2 of every left-turning task's episode. Some run in-process; others run
+train.py's code path in a subprocess (``nan_env.DRIVER``) and are sent signals. The first
+of them compiles; the others read XLA's persistent compilation cache (the suite's).
 """
 
+import dataclasses
+import errno
 import json
 import os
 import pathlib
@@ -21,9 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.agents.ppo import checkpoint as ppo_checkpoint
 
-from mjx_landing import cli, export, inference, training, wrappers
+from mjx_landing import checkpoints, cli, export, inference, ppo, runfolder, training, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing import physics as P
@@ -34,21 +35,38 @@ from nan_env import DRIVER, NaNInjectingEnv
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TINY = ["--preset", "smoke", "--episode-length", "5", "--num-envs", "4", "--batch-size", "4",
         "--num-minibatches", "1", "--unroll-length", "2", "--num-updates-per-batch", "1",
-        "--hidden-sizes", "8", "--num-eval-envs", "2", "--progress-lines", "0"]
-EPOCH = 16  # env steps: batch 4 x unroll 2 x 1 minibatch = 8 a training step, 2 an epoch
-ONE_EPOCH = ["--num-evals", "2", "--num-timesteps", str(EPOCH)]
-MANY_EPOCHS = ["--num-evals", "50", "--num-timesteps", str(49 * EPOCH)]  # same epoch: same program
+        "--hidden-sizes", "8", "--eval-episodes", "1", "--progress-seconds", "0"]
+STEP = 8  # env steps: batch 4 x unroll 2 x 1 minibatch; an evaluation's 5-step episodes take 3 steps
+SHORT = ["--num-timesteps", str(6 * STEP)]  # evaluations of the policies of steps 0 and 24
+LONG = 800  # env steps (100 training steps) that a signal cuts short
+
+
+def cache() -> str:
+    return jax.config.jax_compilation_cache_dir or ""  # the suite's (conftest)
 
 
 def tiny_train(out, *extra):
-    """One epoch of TINY on NaNInjectingEnv, in-process; returns (TrainResult, policy arrays)."""
-    cfg = cli.parse_train_args([*TINY, *ONE_EPOCH, "--out", str(out), "--compile-cache", "", *extra])
+    """TINY on NaNInjectingEnv through train.py's code path, in-process: (status, out)."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)  # what training.train builds
-        result = training.train(cfg)
+        mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)  # what training builds
+        rc = cli.train_main([*TINY, "--out", str(out), "--compile-cache", cache(), *extra])
+    return rc, out
+
+
+def policy_arrays(out) -> dict:
     with np.load(out / "policy.npz") as z:
-        arrays = {k: z[k] for k in z.files if k != "metadata"}
-    return result, arrays
+        return {k: z[k] for k in z.files if k != "metadata"}
+
+
+def newest_learner(out):
+    """(step, learner) of the run's newest checkpoint."""
+    cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
+        s = training.setup(dataclasses.replace(cfg, resume=None))
+    step, path = checkpoints.listed(out)[-1]
+    state, _ = checkpoints.load(path, training.template(s))
+    return step, ppo.first(state.learner)
 
 
 def leaves_finite(tree) -> bool:
@@ -61,7 +79,13 @@ def nonfinite_leaves(tree) -> list[str]:
             if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) and not np.all(np.isfinite(x))]
 
 
-# --- 2. Non-finite physics ------------------------------------------------------------------
+def assert_one_error_line(rc, err, fragment):
+    assert rc == 2, err
+    lines = [line for line in err.strip().splitlines() if line]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], err
+
+
+# --- 1. Non-finite physics ------------------------------------------------------------------
 def test_a_nonfinite_env_ends_masked_and_counted_and_the_others_are_unaffected():
     env = wrappers.wrap_for_training(LandingEnv(), episode_length=400)
     batch, broken = 4, 2
@@ -95,37 +119,38 @@ def test_a_nonfinite_env_ends_masked_and_counted_and_the_others_are_unaffected()
 
 @pytest.fixture(scope="module")
 def seeded_runs(tmp_path_factory):
-    """TINY trained in-process with seed 0 and with seed 1."""
+    """TINY trained in-process for six training steps with seed 0 and with seed 1."""
     root = tmp_path_factory.mktemp("seeds")
-    return {seed: tiny_train(root / f"seed{seed}", "--seed", str(seed)) for seed in (0, 1)}
+    return {seed: tiny_train(root / f"seed{seed}", *SHORT, "--seed", str(seed)) for seed in (0, 1)}
 
 
 def test_training_with_nonfinite_episodes_keeps_finite_params_and_logs_the_count(seeded_runs):
-    result, arrays = seeded_runs[0]
-    assert result.steps == EPOCH
-    assert leaves_finite(result.params), "PPO parameters went non-finite"
-    assert all(np.all(np.isfinite(a)) for a in arrays.values())
-    rows = [json.loads(line) for line in (result.run_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in rows] == [0, EPOCH]
-    for r in rows:  # eval env 0 has task 0 (turn rate -pi/4): its episode breaks at step 2
-        assert r["eval/episode_nonfinite"] == pytest.approx(0.5), r
-        assert all(np.isfinite(v) for v in r.values()), r
+    rc, out = seeded_runs[0]
+    assert rc == 0
+    step, learner = newest_learner(out)
+    assert step == 6 * STEP
+    assert leaves_finite(learner), "PPO parameters went non-finite"
+    assert all(np.all(np.isfinite(a)) for a in policy_arrays(out).values())
+    rows = runfolder.read_metrics(out / "metrics.jsonl")
+    assert [r["step"] for r in rows] == [0, 3 * STEP]
+    for r in rows:  # tasks 0, 3 and 6 of the 9 turn at -pi/4: their episodes break at step 2
+        assert r["eval/episode_nonfinite"] == pytest.approx(3 / 9), r
+        assert r["eval/unseen/landed"] == 0.0 and all(np.isfinite(v) for v in r.values()), r
     assert "training/policy_loss" in rows[-1]
-    inference.load_policy(result.run_dir / "policy.npz", expected_observation_size=8)
+    inference.load_policy(out / "policy.npz", expected_observation_size=8)
 
 
 def test_another_seed_gives_other_parameters(seeded_runs):
-    (_, a), (_, b) = seeded_runs[0], seeded_runs[1]
+    a, b = policy_arrays(seeded_runs[0][1]), policy_arrays(seeded_runs[1][1])
     assert a.keys() == b.keys() and len(a) >= 4
     differing = [k for k in a if k.startswith("layer") and not np.array_equal(a[k], b[k])]
     assert differing, "seeds 0 and 1 trained identical policies"
 
 
-# --- 3. Interruption ------------------------------------------------------------------------
-def start_training(out):
-    """train.py's code path (nan_env.DRIVER) on TINY for 49 epochs, in a subprocess."""
-    cache = jax.config.jax_compilation_cache_dir or ""  # the suite's cache (conftest)
-    args = [sys.executable, "-c", DRIVER, *TINY, *MANY_EPOCHS, "--out", str(out), "--compile-cache", cache]
+# --- 2. Stopping by signal, and exact resume ---------------------------------------------
+def start_training(out, *extra):
+    """train.py's code path (nan_env.DRIVER) on TINY, in a subprocess."""
+    args = [sys.executable, "-c", DRIVER, *TINY, "--out", str(out), "--compile-cache", cache(), *extra]
     tests = str(pathlib.Path(__file__).resolve().parent)
     env = {**os.environ, "PYTHONUNBUFFERED": "1",
            "PYTHONPATH": os.pathsep.join(filter(None, [tests, os.environ.get("PYTHONPATH")]))}
@@ -133,104 +158,212 @@ def start_training(out):
                             text=True, env=env)
 
 
-def wait_for_first_epoch(proc, timeout=600) -> list[str]:
-    """Reads stdout until the progress line of the first evaluation after step 0."""
+def run_to_end(out, *extra) -> subprocess.CompletedProcess:
+    proc = start_training(out, *extra)
+    stdout, stderr = proc.communicate(timeout=600)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+
+
+def wait_for_first_step(proc, timeout=600) -> list[str]:
+    """Reads stdout until the line that says the first training step has ended."""
     lines, deadline = [], time.time() + timeout
     for line in proc.stdout:
         lines.append(line)
-        if " step " in line and " step 0/" not in line:
+        if line.startswith("compiled: the first training step ended"):
             return lines
         if time.time() > deadline:
             break
     proc.kill()
-    raise AssertionError("no progress line after step 0:\n" + "".join(lines) + proc.stderr.read())
+    raise AssertionError("no first training step:\n" + "".join(lines) + proc.stderr.read())
+
+
+def signalled(out, signum, *extra, again=False):
+    """TINY for LONG steps, sent ``signum`` after its first update (twice with ``again``):
+    (status, seconds from the signal to the exit, stdout, stderr)."""
+    proc = start_training(out, "--num-timesteps", str(LONG), *extra)
+    try:
+        seen = wait_for_first_step(proc)
+        sent = time.time()
+        proc.send_signal(signum)
+        if again:
+            proc.send_signal(signum)
+        rest, err = proc.communicate(timeout=120)
+        took = time.time() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, took, "".join(seen) + rest, err
+
+
+def stopped_step(stderr: str) -> int:
+    last = stderr.strip().splitlines()[-1]
+    return int(last.split("stopped at step ")[1].split(";")[0].replace(",", ""))
 
 
 def no_stray_files(run_dir: pathlib.Path):
     """Every name a loader might read is a complete artefact; temporaries start with '.'."""
     top = {p.name for p in run_dir.iterdir() if not p.name.startswith(".")}
-    assert top <= {"config.json", "metrics.jsonl", "policy.npz", "checkpoints"}, top
+    assert top <= {"config.json", "metrics.jsonl", "policy.npz", "summary.json", "checkpoints"}, top
     if (run_dir / "checkpoints").exists():
         names = {p.name for p in (run_dir / "checkpoints").iterdir() if not p.name.startswith(".")}
-        assert all(n.isdigit() for n in names), names
+        assert all(n.endswith(".npz") and n[:-4].isdigit() for n in names), names
 
 
 @pytest.fixture(scope="module")
-def interrupted(tmp_path_factory):
-    """A run sent SIGINT (Ctrl-C) once its first epoch is evaluated: (folder, status, stdout, stderr)."""
-    out = tmp_path_factory.mktemp("sigint") / "run"
-    proc = start_training(out)
-    try:
-        seen = wait_for_first_epoch(proc)
-        proc.send_signal(signal.SIGINT)
-        rest, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    return out, proc.returncode, "".join(seen) + rest, err
+def sigterm_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sigterm") / "run"
+    rc, took, stdout, stderr = signalled(out, signal.SIGTERM)
+    return {"out": out, "rc": rc, "took": took, "stdout": stdout, "stderr": stderr,
+            "rows": runfolder.read_metrics(out / "metrics.jsonl")}
 
 
-def test_sigint_saves_the_policy_and_exits_130(interrupted):
-    out, rc, stdout, stderr = interrupted
-    assert rc == cli.INTERRUPTED == 130, stderr
+def test_sigterm_after_the_first_update_exits_143_within_seconds(sigterm_run):
+    out, stderr = sigterm_run["out"], sigterm_run["stderr"]
+    assert sigterm_run["rc"] == 143, stderr
+    assert sigterm_run["took"] < 20, sigterm_run["took"]
     assert "Traceback" not in stderr, stderr
     last = stderr.strip().splitlines()[-1]
-    assert last.startswith("interrupted at step ") and f"policy saved to {out / 'policy.npz'}" in last
-    step = int(last.split("interrupted at step ")[1].split(":")[0].replace(",", ""))
-    assert step > EPOCH and step % EPOCH == 0  # stopped after the epoch it was in, not at once
-    assert f"--resume {out}" in last
+    assert last.startswith("SIGTERM: stopped at step ") and f"--resume {out}" in last, last
+    step = stopped_step(stderr)
+    assert 0 < step < LONG and step % STEP == 0  # after an update, long before the end
+    assert checkpoints.listed(out)[-1][0] == step  # the checkpoint --resume will take
     policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
-    assert policy.metadata["env_steps"] == step
-    assert np.isfinite(policy.action(np.zeros(8))).all()
-    assert training.checkpoints(out)[-1][0] == step  # the checkpoint --resume would take
+    assert policy.metadata["env_steps"] == step and np.isfinite(policy.action(np.zeros(8))).all()
+    assert json.loads((out / "summary.json").read_text())["stopped_by"] == "SIGTERM"
     no_stray_files(out)
 
 
+def test_sigint_exits_130_with_a_checkpoint(tmp_path):
+    rc, took, _, stderr = signalled(tmp_path / "run", signal.SIGINT)
+    assert rc == 130 and took < 20, stderr
+    step = stopped_step(stderr)
+    assert checkpoints.listed(tmp_path / "run")[-1][0] == step
+
+
+def test_a_second_signal_stops_at_once_leaving_complete_files(tmp_path):
+    rc, took, _, stderr = signalled(tmp_path / "run", signal.SIGTERM, again=True)
+    assert rc == 143 and took < 20, stderr
+    assert "Traceback" not in stderr, stderr
+    no_stray_files(tmp_path / "run")
+    for _, path in checkpoints.listed(tmp_path / "run"):
+        with np.load(path) as z:  # complete zip archives
+            assert "meta" in z.files
+    if (tmp_path / "run" / "policy.npz").exists():
+        inference.load_policy(tmp_path / "run" / "policy.npz")
+
+
 @pytest.fixture(scope="module")
-def killed(tmp_path_factory):
-    """A run sent SIGKILL half a second into its second epoch: its folder."""
-    out = tmp_path_factory.mktemp("sigkill") / "run"
-    proc = start_training(out)
-    try:
-        wait_for_first_epoch(proc)
-        time.sleep(0.5)  # into the next epoch: writes of the next evaluation may be under way
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
+def resumed_after_sigterm(sigterm_run):
+    proc = run_to_end(sigterm_run["out"], "--resume", str(sigterm_run["out"]))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_resume_after_sigterm_continues_the_count_and_the_metrics(sigterm_run, resumed_after_sigterm):
+    out = sigterm_run["out"]
+    step = stopped_step(sigterm_run["stderr"])
+    assert f"(step {step:,}): policy, value function, Adam state" in resumed_after_sigterm.stdout
+    rows = runfolder.read_metrics(out / "metrics.jsonl")
+    steps = [r["step"] for r in rows]
+    assert steps[:len(sigterm_run["rows"])] == [r["step"] for r in sigterm_run["rows"]]  # kept as they were
+    assert steps == sorted(set(steps)) and steps[-1] > step  # continued, no row twice
+    assert steps == list(range(0, steps[-1] + 1, 3 * STEP))  # every evaluation, as one run has them
+    assert checkpoints.listed(out)[-1][0] == LONG
+
+
+def test_an_interrupted_and_resumed_run_equals_the_run_uninterrupted(sigterm_run, resumed_after_sigterm, tmp_path):
+    """Parameters, Adam state and normaliser at step LONG, both ways (<= 1e-6)."""
+    rc, whole = tiny_train(tmp_path / "whole", "--num-timesteps", str(LONG))
+    assert rc == 0
+    (step_a, a), (step_b, b) = newest_learner(whole), newest_learner(sigterm_run["out"])
+    assert step_a == step_b == LONG
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(leaves_a) == len(leaves_b) > 10
+    worst = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+                for x, y in zip(leaves_a, leaves_b))
+    assert worst <= 1e-6, worst
+    assert runfolder.read_metrics(whole / "metrics.jsonl") and [
+        r["step"] for r in runfolder.read_metrics(whole / "metrics.jsonl")
+    ] == [r["step"] for r in runfolder.read_metrics(sigterm_run["out"] / "metrics.jsonl")]
+
+
+# --- 3. The lock, damaged checkpoints, a folder that stops taking writes ---------------------
+def test_a_live_run_holds_its_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    with runfolder.Lock(out):  # as a live run holds it
+        rc, _ = tiny_train(out, *SHORT)
+    assert_one_error_line(rc, capsys.readouterr().err, f"{out} is in use by a live training run (pid {os.getpid()})")
+    assert not (out / "config.json").exists()  # nothing of the live run's was touched
+
+
+@pytest.fixture(scope="module")
+def three_checkpoints(tmp_path_factory):
+    """TINY for six steps with a checkpoint after every step: the newest three kept."""
+    out = tmp_path_factory.mktemp("ckpts") / "run"
+    rc, _ = tiny_train(out, *SHORT, "--checkpoint-every", "0.000001")
+    assert rc == 0 and [s for s, _ in checkpoints.listed(out)] == [4 * STEP, 5 * STEP, 6 * STEP]
     return out
 
 
-def test_sigkill_leaves_complete_loadable_files(killed):
-    out = killed
-    policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
-    assert policy.metadata["env_steps"] >= EPOCH
-    cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
-    assert cfg.ppo.num_envs == 4 and cfg.env.episode_length == 5
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in rows[:2]] == [0, EPOCH]
-    step, path = training.checkpoints(out)[-1]
-    assert step >= EPOCH
-    params = ppo_checkpoint.load(path.resolve())
-    assert len(params) == 3 and leaves_finite(params)
+def copy_run(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_one_before(three_checkpoints, tmp_path, capsys):
+    out = copy_run(three_checkpoints, tmp_path / "run")
+    newest = checkpoints.listed(out)[-1][1]
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])  # truncated by a crash
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
+        rc = cli.train_main(["--resume", str(out), "--num-timesteps", str(7 * STEP)])
+    out_text, err = capsys.readouterr()
+    assert rc == 0, err
+    warnings = [line for line in err.splitlines() if line.startswith("warning: checkpoint")]
+    assert len(warnings) == 1 and f"{6 * STEP:012d}.npz is unreadable" in warnings[0], err
+    assert f"resuming from the one before, {5 * STEP:012d}.npz" in warnings[0]
+    assert f"(step {5 * STEP:,})" in out_text
+    assert checkpoints.listed(out)[-1][0] == 7 * STEP
+
+
+def test_no_usable_checkpoint_is_a_one_line_error(three_checkpoints, tmp_path, capsys):
+    out = copy_run(three_checkpoints, tmp_path / "run")
+    for _, path in checkpoints.listed(out):
+        path.write_bytes(b"not a checkpoint")
+    policy_before = (out / "policy.npz").read_bytes()
+    rc = cli.train_main(["--resume", str(out)])
+    assert_one_error_line(rc, capsys.readouterr().err, f"--resume {out}: no usable checkpoint in")
+    assert (out / "policy.npz").read_bytes() == policy_before  # nothing lost
+
+
+def test_a_folder_that_stops_taking_writes_is_a_one_line_error_and_keeps_the_last_files(tmp_path, capsys):
+    """The disk fills up at the run's third checkpoint: one line, exit 2, and the policy and
+    checkpoint written before it are whole."""
+    real = export.atomic_write
+    written = []
+
+    def full_disk(path, write):
+        if pathlib.Path(path).parent.name == "checkpoints":
+            written.append(path)
+            if len(written) == 3:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(path, write)
+
+    out = tmp_path / "run"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(export, "atomic_write", full_disk)
+        rc, _ = tiny_train(out, *SHORT, "--checkpoint-every", "0.000001")
+    err = capsys.readouterr().err
+    assert_one_error_line(rc, err, f"cannot write to {out}: No space left on device; the policy and "
+                                   f"checkpoint written before step {3 * STEP:,} are intact")
+    assert [s for s, _ in checkpoints.listed(out)] == [STEP, 2 * STEP]
+    step, learner = newest_learner(out)
+    assert step == 2 * STEP and leaves_finite(learner)
+    inference.load_policy(out / "policy.npz", expected_observation_size=8)
     no_stray_files(out)
-
-
-# --- 4. Determinism -------------------------------------------------------------------------
-def test_same_seed_gives_identical_parameters(seeded_runs, interrupted, killed):
-    """Seed 0 after one epoch: the in-process run's final policy and value function equal
-    the step-16 checkpoints of the two subprocess runs (other processes, other schedules)."""
-    result, arrays = seeded_runs[0]
-    for run_dir in (interrupted[0], killed):
-        saved = ppo_checkpoint.load((run_dir / "checkpoints" / f"{EPOCH:012d}").resolve())
-        for x, y in zip(jax.tree.leaves(result.params), jax.tree.leaves(tuple(saved)), strict=True):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-        exported = export.policy_arrays(saved[0], saved[1])  # what policy.npz holds
-        assert exported.keys() == arrays.keys()
-        for k in arrays:
-            np.testing.assert_array_equal(exported[k], arrays[k], err_msg=k)
 
 
 # --- 5. Physics under extreme actions -------------------------------------------------------

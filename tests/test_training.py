@@ -1,4 +1,5 @@
-"""Training end to end, the npz export against Brax's inference, and the JAX shim."""
+"""Training end to end: the npz export against Brax's inference, the stop at a target,
+evaluation that ends with its episodes, and programs built once."""
 
 import json
 import os
@@ -13,9 +14,8 @@ import pytest
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import compat, evaluation, export, inference
+from mjx_landing import compat, evaluation, export, inference, ppo, training
 from mjx_landing.config import PRESETS
-from mjx_landing.training import network_factory
 
 # One xdist worker runs every module that reads the suite's smoke training run.
 pytestmark = pytest.mark.xdist_group("smoke_run")
@@ -36,18 +36,6 @@ def smoke_run(killed_run, resumed_run):
     return resumed_run["out"], "\n".join(line for line, _ in killed_run["lines"])
 
 
-def test_shim_adds_device_put_replicated(monkeypatch):
-    monkeypatch.delattr(jax, "device_put_replicated", raising=False)
-    assert compat.install() is True
-    tree = {"a": jnp.arange(3.0), "b": jnp.ones((2, 2))}
-    out = jax.device_put_replicated(tree, jax.local_devices())
-    n = len(jax.local_devices())
-    assert out["a"].shape == (n, 3) and out["b"].shape == (n, 2, 2)
-    np.testing.assert_array_equal(np.asarray(out["a"])[0], np.arange(3.0))
-    assert set(out["a"].sharding.device_set) == set(jax.local_devices())
-    assert compat.install() is False  # present now: left alone
-
-
 def test_cpu_lapack_warning_only_for_large_cpu_batches_on_jax_0_10():
     big = compat.LAPACK_SAFE_BATCH + 1
     text = compat.cpu_lapack_warning(big, "cpu", "0.10.2")
@@ -59,8 +47,7 @@ def test_cpu_lapack_warning_only_for_large_cpu_batches_on_jax_0_10():
 
 
 def test_npz_actions_equal_brax_inference(tmp_path):
-    cfg = PRESETS["default"]
-    nets = network_factory(cfg)(8, 3, preprocess_observations_fn=running_statistics.normalize)
+    nets = ppo.make_networks(8, 3, PRESETS["default"].ppo)
     policy_params = nets.policy_network.init(jax.random.PRNGKey(0))
     value_params = nets.value_network.init(jax.random.PRNGKey(1))
     norm = running_statistics.init_state(jax.ShapeDtypeStruct((8,), jnp.float32))
@@ -93,12 +80,19 @@ def test_smoke_training_writes_a_loadable_policy(smoke_run):
     assert policy.metadata["action_limit"] == 0.2
     assert len(policy.metadata["training_tasks"]) == 9
     assert policy.action(np.zeros(8)).shape == (3,)
-    lines = (out / "metrics.jsonl").read_text().splitlines()
-    assert len(lines) >= 2
-    last = json.loads(lines[-1])
-    assert last["step"] >= 2000 and "eval/episode_landed" in last
-    assert policy.metadata["env_steps"] == last["step"]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) >= 2 and all("eval/episode_landed" in r for r in rows)
+    assert policy.metadata["env_steps"] == 2160  # no target: the last learner
     assert json.loads((out / "config.json").read_text())["ppo"]["num_envs"] == 18
+
+
+def test_no_program_is_built_twice(smoke_run):
+    """Over six evaluations and twelve training steps (and a resume), the training step and
+    the evaluation's start each built their program once, in each process."""
+    out, _ = smoke_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["compiling_calls"] == {"training_step": 1, "begin_evaluation": 1}, summary
+    assert summary["evaluations"] >= 3
 
 
 def test_eval_prints_the_table_and_writes_json(smoke_run, tmp_path):
@@ -133,3 +127,48 @@ def test_eval_summary_counts_a_landing_once():
     assert row["success_pct"] == 100.0
     assert 0.4 <= row["time_to_land_s"] <= 1.2  # t_land = 0.4 s plus the short descent
     assert row["touchdown_offset_m"] < 0.05
+
+
+# --- The stop at a target, and evaluations that end with their episodes ----------------------
+# With --boundary 1 every episode, started 3 m away, is out of bounds at its first policy
+# step: each evaluation ends within the training step it began in (10 policy steps).
+NEAR_BOUNDARY = ["--preset", "smoke", "--boundary", "1.0", "--progress-seconds", "0", "--num-timesteps", "540"]
+
+
+def short_run(tmp_path, name, *flags):
+    from smoke_runs import CACHE
+
+    out = tmp_path / name
+    rc = cli_main([*NEAR_BOUNDARY, *flags, "--out", str(out), "--compile-cache", CACHE])
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    return rc, out, rows, json.loads((out / "summary.json").read_text())
+
+
+def cli_main(argv):
+    from mjx_landing import cli
+
+    return cli.train_main(argv)
+
+
+def test_a_target_of_zero_stops_after_the_first_evaluation(tmp_path):
+    rc, out, rows, summary = short_run(tmp_path, "zero", "--target-success", "0")
+    assert rc == 0
+    assert summary["target_reached"] is True and summary["target_success"] == 0.0
+    assert summary["steps_to_target"] == 0 and summary["steps"] == 180  # one training step
+    assert 0 < summary["time_to_target_s"] <= summary["wall_s"]
+    for key in ("compile_s", "train_s", "eval_s", "device", "num_envs", "seed", "versions"):
+        assert key in summary, key
+    assert [r["step"] for r in rows] == [0]
+    # the evaluation counted each of its 10 episodes once, at the step it ended
+    assert rows[0]["eval/episodes"] == 9 and rows[0]["eval/avg_episode_length"] == 1.0
+    assert rows[0]["eval/episode_out_of_bounds"] == 1.0 and rows[0]["eval/seen_at_step"] == 180
+    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 0
+
+
+def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):
+    rc, out, rows, summary = short_run(tmp_path, "never", "--target-success", "1.0")
+    assert rc == 0
+    assert summary["target_reached"] is False and summary["time_to_target_s"] is None
+    assert summary["steps_to_target"] is None and summary["steps"] == 540
+    assert [r["step"] for r in rows] == [0, 180, 360]  # one evaluation a training step
+    assert all(r["eval/episodes"] == 9 and r["eval/avg_episode_length"] == 1.0 for r in rows)

@@ -1,0 +1,41 @@
+"""Multi-host start-up: ``jax.distributed.initialize`` before any backend, and who writes."""
+
+import jax
+
+from mjx_landing.config import ConfigError, TrainConfig, check_launch, distributed_requested
+
+
+def initialize(cfg: TrainConfig) -> bool:
+    """Calls ``jax.distributed.initialize`` when ``cfg`` asks for a multi-process run.
+
+    Must come before anything touches a JAX backend (counting devices does). True if
+    JAX's distributed system is up (now or already), False for a single-process run.
+    Raises ConfigError (one line) for bad settings or when the initialisation fails.
+    """
+    check_launch(cfg)
+    if not distributed_requested(cfg):
+        return False
+    if jax.distributed.is_initialized():  # a second train() in the same process
+        return True
+    try:
+        jax.distributed.initialize(coordinator_address=cfg.coordinator,
+                                   num_processes=cfg.num_processes, process_id=cfg.process_id)
+    except (RuntimeError, ValueError, TypeError) as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        hint = ""
+        if cfg.distributed and cfg.coordinator is None and "coordinator" in reason.lower():
+            hint = (" (no Slurm, Open MPI or TPU cluster and no JAX_COORDINATOR_ADDRESS found: "
+                    "give --coordinator, --num-processes and --process-id)")
+        raise ConfigError(f"jax.distributed.initialize failed: {reason}{hint}") from None
+    return True
+
+
+def is_lead() -> bool:
+    """True on the process that writes the run folder and prints the progress: process 0
+    (the only process of a run without jax.distributed)."""
+    return jax.process_index() == 0
+
+
+def local_devices(cfg: TrainConfig) -> int:
+    """Devices this process trains on."""
+    return jax.local_device_count() if cfg.devices is None else min(cfg.devices, jax.local_device_count())

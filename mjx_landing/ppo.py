@@ -1,0 +1,292 @@
+"""PPO composed from Brax's parts, one training step at a time, with the evaluation beside it.
+
+Brax's networks (``ppo.networks``), loss (``ppo.losses.compute_ppo_loss``), gradient
+(``training.gradients.loss_and_pgrad``) and running observation statistics do the maths;
+this module arranges them in the stages that ``brax.training.agents.ppo.train`` keeps
+inside one call, so that the trainer can stop, checkpoint and resume between any two
+training steps::
+
+    minibatch_step -> sgd_step -> training_step (unroll, normaliser, SGD)
+
+Evaluation runs inside the training step: the evaluation's environments ride in the same
+batch as the training environments (the physics compiles once, in one program), are
+driven by the deterministic policy of the snapshot taken when the evaluation began, and
+stop counting the moment their episode ends. So an evaluation costs what its episodes
+cost -- a few percent of the batch while they run -- and ends as soon as its last episode
+does; ``begin_evaluation`` then takes the next snapshot.
+
+``LoopState`` holds everything a run needs to continue exactly: parameters, Adam state,
+observation normaliser, every environment's state, the evaluation in flight and the PRNG
+key. Outside ``pmap`` each of its leaves has a leading device axis.
+"""
+
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training import gradients, types
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.ppo import losses as ppo_losses
+from brax.training.agents.ppo import networks as ppo_networks
+from flax import struct
+
+from mjx_landing import wrappers
+from mjx_landing.config import PPOConfig
+
+AXIS = wrappers.PMAP_AXIS  # the device axis: gradients and statistics are averaged over it
+ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jax.nn.tanh, "swish": jax.nn.swish}
+
+
+@struct.dataclass
+class Hyper:
+    """Hyper-parameters fed to the compiled step as inputs rather than baked into it as
+    constants: runs that differ only in these (a sweep, a resumed run) share one program."""
+
+    learning_rate: jax.Array  # ()
+    entropy_cost: jax.Array  # ()
+    clipping_epsilon: jax.Array  # ()
+    reward_scaling: jax.Array  # ()
+
+
+def hyper(p: PPOConfig) -> Hyper:
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return Hyper(f32(p.learning_rate), f32(p.entropy_cost), f32(p.clipping_epsilon),
+                 f32(p.reward_scaling))
+
+
+@struct.dataclass
+class Learner:
+    params: ppo_losses.PPONetworkParams
+    optimizer_state: optax.OptState
+    normalizer: running_statistics.RunningStatisticsState
+
+
+@struct.dataclass
+class Evaluation:
+    """The deterministic evaluation in flight on this device."""
+
+    policy: tuple  # (normaliser, policy parameters): the snapshot being evaluated
+    task: jax.Array  # (E,) int32, index into the evaluation tasks
+    active: jax.Array  # (E,) bool: episode still running
+    totals: dict  # name -> (K,) sums over this device's ended episodes, per task
+    policy_steps: jax.Array  # () int32, policy steps since it began
+
+
+@struct.dataclass
+class LoopState:
+    learner: Learner
+    env: object  # brax State of N training + E evaluation environments (rows N: are evaluation)
+    evaluation: Evaluation
+    key: jax.Array  # (2,) uint32
+
+
+@struct.dataclass
+class StepReport:
+    """What the host reads after a training step; summed over every device (and host)."""
+
+    episodes: dict  # name -> () sums over the training episodes that ended in this step
+    evaluation: dict  # name -> (K,) sums over the evaluation's ended episodes so far
+    evaluation_running: jax.Array  # () evaluation episodes still running
+    losses: dict  # name -> () loss terms, averaged over the SGD passes
+    stop: jax.Array  # () True if any process asked to stop
+
+
+class Programs(NamedTuple):
+    """The compiled stages (``pmap``ped over the local devices) and the networks."""
+
+    init: Callable  # (local keys (D, 2), global key (2,)) -> LoopState
+    step: Callable  # (LoopState, Hyper, stop requests (D,) bool) -> (LoopState, StepReport)
+    begin_evaluation: Callable  # LoopState -> LoopState
+    networks: ppo_networks.PPONetworks
+
+
+def make_networks(observation_size: int, action_size: int, p: PPOConfig) -> ppo_networks.PPONetworks:
+    preprocess = running_statistics.normalize if p.normalize_observations else types.identity_observation_preprocessor
+    return ppo_networks.make_ppo_networks(
+        observation_size, action_size, preprocess_observations_fn=preprocess,
+        policy_hidden_layer_sizes=p.hidden_sizes, value_hidden_layer_sizes=p.hidden_sizes,
+        activation=ACTIVATIONS[p.activation],
+    )
+
+
+def _strip_weak_types(tree):
+    """Strongly typed leaves: a weakly typed input would make the next call compile again."""
+    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
+
+
+def _rows(tree, start: int, stop: int | None = None):
+    return jax.tree.map(lambda x: x[start:stop], tree)
+
+
+def _put_rows(tree, start: int, rows):
+    return jax.tree.map(lambda x, r: x.at[start:].set(r), tree, rows)
+
+
+def _where(mask, new, old):
+    """``new`` where ``mask`` (B,), else ``old``, leaf by leaf over a batch."""
+    def pick(a, b):
+        return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (a.ndim - 1)), a, b)
+    return jax.tree.map(pick, new, old)
+
+
+def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: int,
+                  num_eval_tasks: int, devices: int) -> Programs:
+    """The stages for ``env`` (wrapped for training: batched, episodic, auto-resetting) and
+    ``eval_env`` (wrapped the same way, its reset giving the evaluation's tasks).
+
+    ``num_envs`` and ``num_eval_envs`` are totals over all devices of all processes,
+    ``devices`` that device count.
+    """
+    n = num_envs // devices  # training environments per device
+    e = num_eval_envs // devices  # evaluation environments per device
+    unrolls = p.batch_size * p.num_minibatches // num_envs  # unrolls of every env per update
+    nets = make_networks(env.observation_size, env.action_size, p)
+    make_policy = ppo_networks.make_inference_fn(nets)
+    optimizer = optax.scale_by_adam()
+    if p.max_grad_norm is not None:
+        optimizer = optax.chain(optax.clip_by_global_norm(p.max_grad_norm), optimizer)
+
+    # --- The evaluation ------------------------------------------------------------------
+    def new_evaluation(learner: Learner, key) -> tuple[object, Evaluation]:
+        states = eval_env.reset(jax.random.split(key, e))
+        evaluation = Evaluation(  # tasks as the balanced reset assigned them
+            policy=(learner.normalizer, learner.params.policy),
+            task=wrappers.balanced_task_indices(e, num_eval_tasks, wrappers.batch_offset(e)).astype(jnp.int32),
+            active=jnp.ones((e,), bool),
+            totals={k: jnp.zeros((num_eval_tasks,)) for k in ("episodes", *states.info["episode_metrics"])},
+            policy_steps=jnp.zeros((), jnp.int32),
+        )
+        return states, evaluation
+
+    def record(evaluation: Evaluation, before, after):
+        """Counts the evaluation episodes that ended in this policy step and freezes them."""
+        ended = evaluation.active & (after.info["episode_done"] > 0)  # (E,)
+        per_task = jax.nn.one_hot(evaluation.task, num_eval_tasks) * ended[:, None]  # (E, K)
+        totals = dict(evaluation.totals)
+        totals["episodes"] = totals["episodes"] + per_task.sum(0)
+        for k, v in after.info["episode_metrics"].items():
+            totals[k] = totals[k] + v @ per_task
+        active = evaluation.active & ~ended
+        evaluation = evaluation.replace(active=active, totals=totals,
+                                        policy_steps=evaluation.policy_steps + jnp.any(evaluation.active))
+        return _where(active, after, before), evaluation  # an ended episode stays as it ended
+
+    # --- SGD ----------------------------------------------------------------------------
+    def minibatch_step(carry, data: types.Transition, normalizer, h: Hyper):
+        params, optimizer_state, key = carry
+        key, key_loss = jax.random.split(key)
+        loss = functools.partial(
+            ppo_losses.compute_ppo_loss, ppo_network=nets, entropy_cost=h.entropy_cost,
+            discounting=p.discounting, reward_scaling=h.reward_scaling, gae_lambda=p.gae_lambda,
+            clipping_epsilon=h.clipping_epsilon, normalize_advantage=True,
+        )
+        (_, metrics), grads = gradients.loss_and_pgrad(loss, pmap_axis_name=AXIS, has_aux=True)(
+            params, normalizer, data, key_loss)
+        updates, optimizer_state = optimizer.update(grads, optimizer_state)
+        updates = jax.tree.map(lambda u: -h.learning_rate * u, updates)
+        return (optax.apply_updates(params, updates), optimizer_state, key), metrics
+
+    def sgd_step(carry, _, data: types.Transition, normalizer, h: Hyper):
+        """One pass over the batch in shuffled minibatches."""
+        params, optimizer_state, key = carry
+        key, key_perm, key_grad = jax.random.split(key, 3)
+
+        def minibatches(x):  # (B, T, ...) -> (num_minibatches, B / num_minibatches, T, ...)
+            x = jax.random.permutation(key_perm, x)
+            return jnp.reshape(x, (p.num_minibatches, -1) + x.shape[1:])
+
+        (params, optimizer_state, _), metrics = jax.lax.scan(
+            functools.partial(minibatch_step, normalizer=normalizer, h=h),
+            (params, optimizer_state, key_grad), jax.tree.map(minibatches, data))
+        return (params, optimizer_state, key), metrics
+
+    # --- The training step ------------------------------------------------------------
+    def training_step(state: LoopState, h: Hyper, stop_request):
+        learner = state.learner
+        key, key_unroll, key_sgd = jax.random.split(state.key, 3)
+        explore = make_policy((learner.normalizer, learner.params.policy))
+        judge = make_policy(state.evaluation.policy, deterministic=True)
+
+        def env_step(carry, key):
+            states, evaluation = carry
+            actions, extras = explore(states.obs[:n], key)  # (N, A)
+            judged, _ = judge(states.obs[n:], key)  # (E, A)
+            nxt = env.step(states, jnp.concatenate([actions, judged]))
+            frozen, evaluation = record(evaluation, _rows(states, n), _rows(nxt, n))
+            train = _rows(nxt, 0, n)
+            transition = types.Transition(
+                observation=states.obs[:n], action=actions, reward=train.reward,
+                discount=1 - train.done, next_observation=train.obs,
+                extras={"policy_extras": extras, "state_extras": {"truncation": train.info["truncation"]}},
+            )
+            done = train.info["episode_done"]  # (N,)
+            ended = {k: jnp.sum(v * done) for k, v in train.info["episode_metrics"].items()}
+            ended["episodes"] = jnp.sum(done)
+            return (_put_rows(nxt, n, frozen), evaluation), (transition, ended)
+
+        length = unrolls * p.unroll_length
+        (states, evaluation), (data, ended) = jax.lax.scan(
+            env_step, (state.env, state.evaluation), jax.random.split(key_unroll, length))
+
+        def by_trajectory(x):  # (unrolls * T, N, ...) -> (unrolls * N, T, ...)
+            x = jnp.reshape(x, (unrolls, p.unroll_length, n) + x.shape[2:])
+            return jnp.reshape(jnp.swapaxes(x, 1, 2), (unrolls * n, p.unroll_length) + x.shape[3:])
+
+        data = jax.tree.map(by_trajectory, data)
+        normalizer = learner.normalizer
+        if p.normalize_observations:
+            normalizer = running_statistics.update(normalizer, data.observation, pmap_axis_name=AXIS)
+        (params, optimizer_state, _), losses = jax.lax.scan(
+            functools.partial(sgd_step, data=data, normalizer=normalizer, h=h),
+            (learner.params, learner.optimizer_state, key_sgd), None, length=p.num_updates_per_batch)
+
+        state = LoopState(Learner(params, optimizer_state, normalizer), states, evaluation, key)
+        report = StepReport(
+            episodes=jax.lax.psum(jax.tree.map(jnp.sum, ended), AXIS),
+            evaluation=jax.lax.psum(evaluation.totals, AXIS),
+            evaluation_running=jax.lax.psum(jnp.sum(evaluation.active), AXIS),
+            losses=jax.lax.pmean(jax.tree.map(jnp.mean, losses), AXIS),
+            stop=jax.lax.psum(stop_request.astype(jnp.int32), AXIS) > 0,
+        )
+        return state, report
+
+    # --- Start and evaluation snapshots -------------------------------------------------
+    def init(local_key, global_key) -> LoopState:
+        key_policy, key_value = jax.random.split(global_key)  # the same on every device
+        params = ppo_losses.PPONetworkParams(policy=nets.policy_network.init(key_policy),
+                                             value=nets.value_network.init(key_value))
+        obs_spec = specs.Array((env.observation_size,), jnp.dtype("float32"))
+        learner = Learner(params, optimizer.init(params), running_statistics.init_state(obs_spec))
+        key_env, key_eval, key = jax.random.split(local_key, 3)
+        train_states = env.reset(jax.random.split(key_env, n))
+        eval_states, evaluation = new_evaluation(learner, key_eval)
+        states = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), train_states, eval_states)
+        return _strip_weak_types(LoopState(learner, states, evaluation, key))
+
+    def begin_evaluation(state: LoopState) -> LoopState:
+        key, key_eval = jax.random.split(state.key)
+        eval_states, evaluation = new_evaluation(state.learner, key_eval)
+        return _strip_weak_types(state.replace(env=_put_rows(state.env, n, eval_states),
+                                               evaluation=evaluation, key=key))
+
+    return Programs(
+        init=jax.pmap(init, axis_name=AXIS, in_axes=(0, None)),
+        step=jax.pmap(training_step, axis_name=AXIS, in_axes=(0, None, 0), donate_argnums=0),
+        begin_evaluation=jax.pmap(begin_evaluation, axis_name=AXIS, donate_argnums=0),
+        networks=nets,
+    )
+
+
+def first(tree):
+    """Device 0's copy of a ``pmap`` output (identical on every device where replicated),
+    as numpy arrays."""
+    return jax.tree.map(lambda x: np.asarray(x.addressable_shards[0].data)[0], tree)
+
+
+def to_devices(tree):
+    """Host arrays with a leading device axis, placed as ``pmap`` places its outputs (any
+    other placement makes the next call compile again)."""
+    return jax.pmap(lambda x: x)(tree)
