@@ -31,7 +31,10 @@ class CheckpointError(Exception):
 
 
 def _structure(tree) -> str:
-    return hashlib.sha1(str(jax.tree.structure(tree)).encode()).hexdigest()[:16]
+    """A digest of the tree's leaf paths (names, not the treedef's text: that holds object
+    addresses of static fields)."""
+    paths = "\n".join(jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0])
+    return hashlib.sha1(paths.encode()).hexdigest()[:16]
 
 
 def listed(run_dir: pathlib.Path) -> list[tuple[int, pathlib.Path]]:

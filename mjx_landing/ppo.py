@@ -281,9 +281,11 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
 
 
 def first(tree):
-    """Device 0's copy of a ``pmap`` output (identical on every device where replicated),
-    as numpy arrays."""
-    return jax.tree.map(lambda x: np.asarray(x.addressable_shards[0].data)[0], tree)
+    """Device 0's copy of a ``pmap`` output or of its host arrays (identical on every device
+    where replicated), as numpy arrays."""
+    def one(x):
+        return np.asarray(x.addressable_shards[0].data if isinstance(x, jax.Array) else x)[0]
+    return jax.tree.map(one, tree)
 
 
 def to_devices(tree):

@@ -125,8 +125,7 @@ def policy_metadata(cfg: TrainConfig, env) -> dict:
 
 
 def setup(cfg: TrainConfig) -> Setup:
-    """Checks ``cfg`` against the devices there are and builds the env and programs."""
-    check(cfg, jax.local_device_count(), jax.process_count(), jax.default_backend())
+    """Builds the env and the programs for ``cfg`` (``check``ed already)."""
     cfg = dataclasses.replace(cfg, env=resolve_env_config(cfg))
     local = distributed.local_devices(cfg)
     devices = local * jax.process_count()
@@ -175,8 +174,8 @@ def template(s: Setup):
 
 
 def start(s: Setup, run_dir: pathlib.Path, say) -> tuple[ppo.LoopState, Book, bool]:
-    """A fresh state from the seed (True: its evaluation is still to begin), or the newest
-    readable checkpoint's (``cfg.resume``).
+    """A fresh state from the seed, or the newest readable checkpoint's (``cfg.resume``);
+    True where an evaluation is still to begin.
 
     On several hosts each process holds other environments, and only process 0's are in
     a checkpoint: a resumed multi-host run restores the learner and the PRNG key, and draws
@@ -202,7 +201,7 @@ def start(s: Setup, run_dir: pathlib.Path, say) -> tuple[ppo.LoopState, Book, bo
     if s.lead:
         runfolder.keep_metrics(run_dir / runfolder.METRICS, book.metrics_rows)
     say(f"resuming {run_dir} from checkpoint {path.name} (step {book.step:,}): {what}")
-    return state, book, False
+    return state, book, book.target_step is not None  # a run that ended at its target evaluates anew
 
 
 # --- The loop ---------------------------------------------------------------------------------
@@ -288,6 +287,7 @@ def loop(run: Run, stop: signals.StopRequest) -> int | None:
     while book.step < s.cfg.ppo.num_timesteps:
         report = run.step(hyper, stop.requested)
         if first:
+            book.target_step = book.target_s = None  # training on: a target is reached anew
             run.report.started(book.step, run.clock.summary())
             if not s.cfg.resume:  # the first evaluation began with the first step, not the compile
                 book.eval_began_s = run.report.elapsed() - run.train_s
@@ -347,6 +347,65 @@ def finish(run: Run, started: float, stopped_by: int | None) -> dict:
     return result
 
 
+def open_folder(s: Setup, run_dir: pathlib.Path) -> None:
+    """Before the first step: a resumed run's settings checked against its folder, the
+    compile cache on, config.json written, an earlier run's files in the folder removed."""
+    if s.cfg.resume:
+        check_resumable(s.cfg, run_dir)
+    enable_compile_cache(s.cfg.compile_cache)
+    if not s.lead:
+        return
+    runfolder.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))
+    if not s.cfg.resume:
+        for name in (runfolder.METRICS, runfolder.SUMMARY):
+            (run_dir / name).unlink(missing_ok=True)
+        for _, old in checkpoints.listed(run_dir):
+            old.unlink()
+
+
+def announce(s: Setup, say) -> None:
+    cfg = s.cfg
+    target = f", stopping at {100 * cfg.target_success:g} % on every task" if cfg.target_success is not None else ""
+    say(f"training on {s.devices} {jax.default_backend()} device(s), {cfg.ppo.num_envs} envs + "
+        f"{s.num_eval_envs} evaluation episodes, up to {cfg.ppo.num_timesteps:,} steps{target}; "
+        "compiling (a minute or more on a CPU)...")
+    per_device = (cfg.ppo.num_envs + s.num_eval_envs) // s.devices
+    warning = compat.cpu_lapack_warning(per_device, jax.default_backend())
+    if warning and s.lead:
+        print(warning, file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def tensorboard(s: Setup, run_dir: pathlib.Path):
+    """A TensorBoard writer into RUN_DIR/tensorboard when asked for (process 0), else None."""
+    if not (s.cfg.tensorboard and s.lead):
+        yield None
+        return
+    from tensorboardX import SummaryWriter
+
+    writer = SummaryWriter(str(run_dir / "tensorboard"))
+    try:
+        yield writer
+    finally:
+        writer.close()
+
+
+def farewell(run: Run, started: float, stopped_by: int | None, say) -> None:
+    book, run_dir = run.book, run.run_dir
+    if stopped_by is not None:
+        print(f"{signal.Signals(stopped_by).name}: stopped at step {book.step:,}; policy and checkpoint "
+              f"saved; continue with --resume {run_dir}", file=sys.stderr, flush=True)
+        return
+    reached = ""
+    if book.target_step is not None:
+        reached = (f"target reached by the policy of step {book.target_step:,} after "
+                   f"{progress.format_duration(book.target_s)}; ")
+    elif run.s.cfg.target_success is not None:
+        reached = "target not reached; "
+    say(f"done: {book.step:,} steps in {progress.format_duration(time.time() - started)} "
+        f"({run.clock.summary()}); {reached}policy at {run_dir / runfolder.POLICY}")
+
+
 def train(cfg: TrainConfig, stream=sys.stdout, started: float | None = None) -> TrainResult:
     """Trains as ``cfg`` says and fills the run folder; ``started``: the process's start
     (time.time(); default: now), from which times to target are counted.
@@ -360,63 +419,31 @@ def train(cfg: TrainConfig, stream=sys.stdout, started: float | None = None) -> 
     out = pathlib.Path(cfg.out).expanduser()
     if cfg.resume and pathlib.Path(cfg.resume).expanduser().resolve() != out.resolve():
         raise ConfigError(f"--resume {cfg.resume} and --out {cfg.out} differ: a run continues in its own folder")
-    s = setup(cfg)
-    run_dir = runfolder.prepare(cfg.out) if s.lead else out
-    if not s.lead:
-        print(f"process {jax.process_index()} of {jax.process_count()}: training on {s.local_devices} "
-              f"local {jax.default_backend()} device(s); process 0 writes the run folder and prints "
-              "the progress", file=stream, flush=True)
+    check(cfg, jax.local_device_count(), jax.process_count(), jax.default_backend())
+    lead = distributed.is_lead()
+    run_dir = runfolder.prepare(cfg.out) if lead else out
+    if not lead:
+        print(f"process {jax.process_index()} of {jax.process_count()}: training on "
+              f"{distributed.local_devices(cfg)} local {jax.default_backend()} device(s); process 0 "
+              "writes the run folder and prints the progress", file=stream, flush=True)
         stream = open(os.devnull, "w")  # noqa: SIM115 -- closed with the process
     say = lambda text: print(text, file=stream, flush=True)
-    with runfolder.Lock(run_dir) if s.lead else contextlib.nullcontext():
-        if cfg.resume:
-            check_resumable(s.cfg, run_dir)
-        enable_compile_cache(cfg.compile_cache)
-        if s.lead:
-            runfolder.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))
-            if not cfg.resume:  # the folder's earlier run is replaced
-                for name in (runfolder.METRICS, runfolder.SUMMARY):
-                    (run_dir / name).unlink(missing_ok=True)
-                for _, old in checkpoints.listed(run_dir):
-                    old.unlink()
-        writer = None
-        if cfg.tensorboard and s.lead:
-            from tensorboardX import SummaryWriter
-
-            writer = SummaryWriter(str(run_dir / "tensorboard"))
+    with runfolder.Lock(run_dir) if lead else contextlib.nullcontext():
+        s = setup(cfg)
+        open_folder(s, run_dir)
         writes = lambda step: runfolder.writing(run_dir, step)
         with progress.CompileClock() as clock, signals.StopRequest() as stop, \
-                jax.default_matmul_precision("highest"):
-            say(f"training on {s.devices} {jax.default_backend()} device(s), {cfg.ppo.num_envs} envs "
-                f"+ {s.num_eval_envs} evaluation episodes, up to {cfg.ppo.num_timesteps:,} steps"
-                + (f", stopping at {100 * cfg.target_success:g} % on every task" if cfg.target_success is not None else "")
-                + "; compiling (a minute or more on a CPU)...")
-            per_device = (cfg.ppo.num_envs + s.num_eval_envs) // s.devices
-            warning = compat.cpu_lapack_warning(per_device, jax.default_backend())
-            if warning and s.lead:
-                print(warning, file=sys.stderr, flush=True)
+                jax.default_matmul_precision("highest"), tensorboard(s, run_dir) as writer:
+            announce(s, say)
             state, book, fresh = start(s, run_dir, say)
             report = progress.Progress(cfg.ppo.num_timesteps, started, cfg.progress_seconds, stream,
                                        elapsed_offset=book.elapsed_s, writer=writer)
             run = Run(s, run_dir, state, book, report, clock, writes)
             if fresh:  # builds it before the first step, not at the first evaluation's end
                 run.begin_evaluation()
-            stopped_by = None
-            try:
-                stopped_by = loop(run, stop)
-                result = finish(run, started, stopped_by)
-            finally:
-                if writer is not None:
-                    writer.close()
-    learner = jax.device_get(ppo.first(run.state.learner))
-    params = (learner.normalizer, learner.params.policy, learner.params.value)
-    if stopped_by is not None:
-        print(f"{signal.Signals(stopped_by).name}: stopped at step {book.step:,}; policy and checkpoint "
-              f"saved; continue with --resume {run_dir}", file=sys.stderr, flush=True)
-    else:
-        reached = (f"target reached by the policy of step {book.target_step:,} after "
-                   f"{progress.format_duration(book.target_s)}; " if book.target_step is not None else
-                   ("target not reached; " if cfg.target_success is not None else ""))
-        say(f"done: {book.step:,} steps in {progress.format_duration(time.time() - started)} "
-            f"({clock.summary()}); {reached}policy at {run_dir / runfolder.POLICY}")
-    return TrainResult(run_dir, params, book.step, result, stopped_by)
+            stopped_by = loop(run, stop)
+            result = finish(run, started, stopped_by)
+    farewell(run, started, stopped_by, say)
+    learner = ppo.first(run.state.learner)
+    return TrainResult(run_dir, (learner.normalizer, learner.params.policy, learner.params.value),
+                       book.step, result, stopped_by)

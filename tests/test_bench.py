@@ -4,7 +4,7 @@ run folder), and the exit status is 130."""
 
 import json
 
-from mjx_landing import bench, training
+from mjx_landing import bench
 
 
 def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, capsys):
@@ -13,9 +13,9 @@ def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, ca
     def fake_bench_train(base_cfg, num_envs, args, devices):
         calls.append(num_envs)
         if len(calls) == 2:
-            raise training.TrainingInterrupted(123, "/tmp/deleted/policy.npz", "/tmp/deleted")
+            raise KeyboardInterrupt  # what bench_train raises when a signal stopped its run
         return {"value": 500.0, "unit": "env steps/s", "devices": devices, "compile_s": 1.0,
-                "first_epoch_compile_s": 1.0, "epoch_s": [2.0, 1.0], "steady_epoch_s": 1.0}
+                "compiling_calls": {"training_step": 1, "begin_evaluation": 1}}
 
     monkeypatch.setattr(bench, "batch_sharding", lambda n: None)
     monkeypatch.setattr(bench, "bench_train", fake_bench_train)

@@ -59,7 +59,7 @@ TRAIN_CASES = {
     "negative envs": (["--num-envs", "-5"], "--num-envs must be positive, got -5"),
     "not a number": (["--num-envs", "abc"], "--num-envs: invalid value 'abc' (expected INT)"),
     "no value": (["--seed"], "--seed expects a value"),
-    "float for int": (["--num-evals", "2.5"], "--num-evals: invalid value '2.5'"),
+    "float for int": (["--eval-episodes", "2.5"], "--eval-episodes: invalid value '2.5'"),
     "batch does not divide envs": (["--num-envs", "16", "--batch-size", "7", "--num-minibatches", "1"],
                                    "must be a multiple of --num-envs 16"),
     "more devices than visible": (["--devices", "99"], "--devices 99 asked for, but only"),
@@ -72,7 +72,7 @@ TRAIN_CASES = {
     "negative task jitter": (["--task-jitter", "0.05", "-0.1"], "--task-jitter must be two numbers >= 0"),
     "bad dt": (["--physics-dt", "0.03"], "--physics-dt 0.03 must divide --control-dt 0.02"),
     "zero hidden": (["--hidden-sizes", "0", "8"], "--hidden-sizes must be positive"),
-    "bad activation": (["--activation", "gelu"], "--activation must be relu, tanh or swish"),
+    "bad activation": (["--activation", "gelu"], "--activation must be one of relu, tanh, swish"),
 }
 
 

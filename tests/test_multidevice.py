@@ -23,7 +23,7 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_landing import cli, inference, training
+from mjx_landing import checkpoints, cli, distributed, inference, training
 from mjx_landing.config import PRESETS
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -52,22 +52,24 @@ def assert_one_error_line(rc, err, fragment):
 @pytest.mark.slow
 def test_smoke_training_on_two_devices_writes_a_loadable_policy(tmp_path):
     # 18 envs -> 9 per device; batch 18 x 2 minibatches = 2 unrolls of every env per update,
-    # 9 trajectories of each device's share per minibatch.
+    # 9 trajectories of each device's share per minibatch; 10 evaluation episodes, 5 a device.
     out = tmp_path / "run"
     proc = run_script("train.py", "--preset", "smoke", "--num-envs", "18", "--batch-size", "18",
-                      "--num-minibatches", "2", "--devices", "2", "--progress-lines", "0",
+                      "--num-minibatches", "2", "--devices", "2", "--progress-seconds", "0",
                       "--out", str(out), "--compile-cache", TEST_CACHE, env=two_host_devices())
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "training on 2 cpu device(s), 18 envs" in proc.stdout, proc.stdout
+    assert "training on 2 cpu device(s), 18 envs + 10 evaluation episodes" in proc.stdout, proc.stdout
     policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
     assert policy.action(np.zeros(8)).shape == (3,)
     assert np.all(np.isfinite(policy.action(np.ones((4, 8)))))
     saved = json.loads((out / "config.json").read_text())
     assert saved["devices"] == 2 and saved["ppo"]["num_envs"] == 18
-    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
-    # the step count processes other than 0 compute for themselves (Brax logs on process 0)
-    assert last["step"] == training.steps_trained(PRESETS["smoke"].ppo, 2_000, 2) == policy.metadata["env_steps"]
-    assert training.checkpoints(out), "no checkpoint written"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["device"]["count"] == 2 and summary["steps"] == policy.metadata["env_steps"] == 2160
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    # every evaluation counted the 9 training tasks' episodes of both devices
+    assert len(rows) >= 3 and all(r["eval/episodes"] == 9 for r in rows)
+    assert checkpoints.listed(out), "no checkpoint written"
 
 
 # --- Multi-host flags, in-process (no real jax.distributed.initialize) ------------------------
@@ -78,22 +80,22 @@ class Tripwire(Exception):
 @pytest.fixture
 def fake_initialize(monkeypatch):
     """jax.distributed.initialize records its arguments and the order of calls, then stops
-    the run; ``training.validate`` (which starts the JAX backend) records itself too."""
+    the run; the config check (which starts the JAX backend) records itself too."""
     calls = []
 
     def initialize(**kwargs):
         calls.append(("initialize", kwargs))
         raise Tripwire("initialize reached")
 
-    real_validate = training.validate
+    real_check = training.check
 
-    def validate(cfg):
+    def check(*args):
         calls.append(("validate", None))
-        return real_validate(cfg)
+        return real_check(*args)
 
     monkeypatch.setattr(jax.distributed, "initialize", initialize)
     monkeypatch.setattr(jax.distributed, "is_initialized", lambda: False)
-    monkeypatch.setattr(training, "validate", validate)
+    monkeypatch.setattr(training, "check", check)
     return calls
 
 
@@ -133,7 +135,7 @@ def test_initialize_comes_before_validation(argv, expected, tmp_path, fake_initi
 
 
 def test_single_process_run_does_not_initialize(fake_initialize):
-    assert training.init_distributed(PRESETS["smoke"]) is False
+    assert distributed.initialize(PRESETS["smoke"]) is False
     assert fake_initialize == []
 
 
@@ -159,41 +161,37 @@ def test_resume_does_not_inherit_the_launch(tmp_path):
 
 
 def test_other_processes_write_nothing(tmp_path, monkeypatch):
-    """As process 1 of 2: Brax's calls of policy_params_fn (its initial one runs on every
-    process) and of progress_fn (training metrics, from every process) write no file."""
-    seen = []
-
-    def fake_ppo_train(**kwargs):
-        params = ("normaliser", "policy", "value")  # unusable: any save would fail
-        kwargs["policy_params_fn"](0, None, params)
-        kwargs["progress_fn"](180, {"episode/sps": 1.0, "episode/landed": 0.0, "episode/sum_reward": 0.0})
-        seen.append(kwargs["num_envs"])
-        return None, params, {}
-
-    monkeypatch.setattr(jax, "process_index", lambda: 1)
-    monkeypatch.setattr(jax, "process_count", lambda: 2)
-    monkeypatch.setattr(training.ppo, "train", fake_ppo_train)
+    """A process that is not process 0 trains (the smoke run's program) and writes no
+    file: no run folder, config, metrics, policy, checkpoint, summary or TensorBoard."""
+    monkeypatch.setattr(training.distributed, "is_lead", lambda: False)
     out = tmp_path / "run"
-    cfg = dataclasses.replace(PRESETS["smoke"], out=str(out), compile_cache="", tensorboard=True)
+    cfg = dataclasses.replace(PRESETS["smoke"], out=str(out), compile_cache=TEST_CACHE, tensorboard=True,
+                              checkpoint_every=0.000001)
     stream = io.StringIO()
     result = training.train(cfg, stream=stream)
-    assert seen == [18]
     assert not out.exists(), sorted(p.name for p in out.rglob("*"))
-    assert stream.getvalue().startswith("process 1 of 2: training on 1 local cpu device(s)")
-    assert result.steps == training.steps_trained(cfg.ppo, 2_000, 2)
+    assert stream.getvalue().startswith("process 0 of 1: training on 1 local cpu device(s)")
+    assert result.steps == 2160 and result.summary["evaluations"] >= 3
 
 
 # --- The real jax.distributed.initialize, one process ------------------------------------------
 def test_real_initialize_runs_before_any_backend(tmp_path):
     """A single-process distributed run on 127.0.0.1: initialize succeeds (no import started
-    a backend: JAX would refuse), then validation rejects the config as usual."""
+    a backend: JAX would refuse), JAX's distributed system is up, then validation rejects
+    the config as usual."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = run_script("train.py", "--preset", "smoke", "--coordinator", f"127.0.0.1:{port}",
+    script = ("import sys, jax\n"
+              "from mjx_landing import cli\n"
+              "rc = cli.train_main(sys.argv[1:])\n"
+              "print('distributed initialized:', jax.distributed.is_initialized())\n"
+              "sys.exit(rc)\n")
+    proc = run_script("-c", script, "--preset", "smoke", "--coordinator", f"127.0.0.1:{port}",
                       "--num-processes", "1", "--process-id", "0", "--num-envs", "0",
                       "--out", str(tmp_path / "run"), "--compile-cache", "", timeout=120)
     assert_one_error_line(proc.returncode, proc.stderr, "--num-envs must be positive, got 0")
+    assert "distributed initialized: True" in proc.stdout, proc.stdout
 
 
 # --- The benchmark's device sweep --------------------------------------------------------------
@@ -206,7 +204,7 @@ def test_bench_sweeps_devices_and_reports_the_scaling(monkeypatch, capsys):
 
     def fake_bench_train(base_cfg, num_envs, args, devices):
         return {"value": rates[devices], "unit": "env steps/s", "devices": devices, "compile_s": 1.0,
-                "first_epoch_compile_s": 1.0, "epoch_s": [2.0, 1.0], "steady_epoch_s": 1.0}
+                "compiling_calls": {"training_step": 1, "begin_evaluation": 1}}
 
     monkeypatch.setattr(jax, "local_device_count", lambda: 2)
     monkeypatch.setattr(bench, "batch_sharding", lambda n: None)

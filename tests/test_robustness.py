@@ -148,9 +148,11 @@ def test_another_seed_gives_other_parameters(seeded_runs):
 
 
 # --- 2. Stopping by signal, and exact resume ---------------------------------------------
-def start_training(out, *extra):
-    """train.py's code path (nan_env.DRIVER) on TINY, in a subprocess."""
-    args = [sys.executable, "-c", DRIVER, *TINY, "--out", str(out), "--compile-cache", cache(), *extra]
+def start_training(out, *extra, resume=False):
+    """train.py's code path (nan_env.DRIVER) on TINY, in a subprocess; with ``resume``,
+    ``--resume out`` (the run's config.json gives the rest)."""
+    flags = ["--resume", str(out)] if resume else [*TINY, "--out", str(out), "--compile-cache", cache()]
+    args = [sys.executable, "-c", DRIVER, *flags, *extra]
     tests = str(pathlib.Path(__file__).resolve().parent)
     env = {**os.environ, "PYTHONUNBUFFERED": "1",
            "PYTHONPATH": os.pathsep.join(filter(None, [tests, os.environ.get("PYTHONPATH")]))}
@@ -158,8 +160,8 @@ def start_training(out, *extra):
                             text=True, env=env)
 
 
-def run_to_end(out, *extra) -> subprocess.CompletedProcess:
-    proc = start_training(out, *extra)
+def run_to_end(out, *extra, resume=False) -> subprocess.CompletedProcess:
+    proc = start_training(out, *extra, resume=resume)
     stdout, stderr = proc.communicate(timeout=600)
     return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
 
@@ -254,7 +256,7 @@ def test_a_second_signal_stops_at_once_leaving_complete_files(tmp_path):
 
 @pytest.fixture(scope="module")
 def resumed_after_sigterm(sigterm_run):
-    proc = run_to_end(sigterm_run["out"], "--resume", str(sigterm_run["out"]))
+    proc = run_to_end(sigterm_run["out"], resume=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 

@@ -1,0 +1,65 @@
+"""The PPO stages of ``mjx_landing.ppo`` on an environment without physics (toy_env): the
+evaluation rides in the training batch, counts each episode once at the step it ends,
+ends as soon as its last episode does, and a new one starts from a fresh snapshot."""
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_landing import ppo, wrappers
+from mjx_landing.config import PPOConfig
+from toy_env import CountdownEnv, ToyConfig
+
+LIMIT = 40  # policy steps: the episodes' time limit
+EVAL_TASKS = ((0.1, 0.0), (0.2, 0.0), (0.4, 0.0))  # their episodes land at steps 1, 2 and 4
+P = PPOConfig(num_envs=4, unroll_length=2, batch_size=4, num_minibatches=1, num_updates_per_batch=1,
+              hidden_sizes=(8,))  # one unroll of 2 policy steps per training step
+
+
+@pytest.fixture(scope="module")
+def programs():
+    wrap = lambda env: wrappers.wrap_for_training(env, LIMIT)
+    return ppo.make_programs(wrap(CountdownEnv(ToyConfig(tasks=((0.3, 0.0),)))),
+                             wrap(CountdownEnv(ToyConfig(tasks=EVAL_TASKS))), P,
+                             num_envs=4, num_eval_envs=6, num_eval_tasks=3, devices=1)
+
+
+def stepped(programs, state, n, stop=False):
+    reports = []
+    for _ in range(n):
+        state, report = programs.step(state, ppo.hyper(P), np.full((1,), stop))
+        reports.append(jax.device_get(ppo.first(report)))
+    return state, reports
+
+
+def test_an_evaluation_counts_each_episode_once_and_ends_with_its_last(programs):
+    state = programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    state, (one, two, three) = stepped(programs, state, 3)
+    assert one.evaluation_running == 2  # after policy steps 1-2: tasks 0 and 1 have landed
+    assert list(one.evaluation["episodes"]) == [2, 2, 0]
+    assert two.evaluation_running == 0  # after step 4, long before the 40-step limit
+    for report in (two, three):  # ended episodes stay counted once, frozen
+        np.testing.assert_array_equal(report.evaluation["episodes"], [2, 2, 2])
+        np.testing.assert_array_equal(report.evaluation["landed"], [2, 2, 2])
+        np.testing.assert_array_equal(report.evaluation["length"], [2, 4, 8])  # 2 episodes each
+    assert int(ppo.first(state.evaluation.policy_steps)) == 4
+    # the 4 training environments (task 0.3) landed at policy steps 3 and 6: reported as they ended
+    assert [r.episodes["episodes"] for r in (one, two, three)] == [0, 4, 4]
+    assert [r.episodes["landed"] for r in (one, two, three)] == [0, 4, 4]
+
+    snapshot = ppo.first(state.evaluation.policy)
+    state = programs.begin_evaluation(state)
+    learner = ppo.first(state.learner)
+    fresh = ppo.first(state.evaluation.policy)
+    for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves((learner.normalizer, learner.params.policy))):
+        np.testing.assert_array_equal(a, b)  # the new snapshot is the learner of now
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(snapshot), jax.tree.leaves(fresh)))
+    _, (again,) = stepped(programs, state, 1)
+    assert again.evaluation_running == 2 and list(again.evaluation["episodes"]) == [2, 2, 0]
+
+
+def test_a_stop_request_of_any_device_reaches_every_report(programs):
+    state = programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    state, (quiet,) = stepped(programs, state, 1)
+    _, (asked,) = stepped(programs, state, 1, stop=True)
+    assert not quiet.stop and asked.stop
