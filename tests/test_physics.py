@@ -16,8 +16,10 @@ import pytest
 from mujoco import mjx
 
 from mjx_landing import constants as C
+from mjx_landing import models
 from mjx_landing import physics as P
 from mjx_landing import pid
+from mjx_landing.config import EnvConfig
 
 CONTROL_DT = 0.02
 HORIZON = 500  # control steps: 10 s
@@ -390,7 +392,98 @@ def test_resting_drone_is_carried_through_a_turn(scenarios):
     assert 0.0 < rel[end, 2] < FOOT_DROP + 0.005
 
 
-# --- 7. vmap equals separate runs -------------------------------------------------------------------------
+# --- 7. Touchdown at speed --------------------------------------------------------------------------------
+# A drone descending straight onto the parked UGV's inner area must land there at every
+# speed the policy can reach, whatever the phase of the 0.02 s physics step at which its
+# feet arrive (a foot moves v * dt between two collision checks). 0.45 m/s is the cascade's
+# own fastest descent under a full "down" action; faster ones come from falls.
+TOUCHDOWN_SPEEDS = (0.3, 0.45, 0.8, 1.0)  # m/s
+TOUCHDOWN_HEIGHTS = 16  # start gaps per speed, evenly spaced over one policy step of travel
+ENV = EnvConfig()
+POLICY_DT = ENV.control_dt * ENV.control_steps
+LANDING_CONTROL_STEPS = ENV.landing_steps * ENV.control_steps
+TOUCHDOWN_HORIZON = round(POLICY_DT / CONTROL_DT) + LANDING_CONTROL_STEPS + 10  # control steps
+
+
+@pytest.fixture(scope="module")
+def touchdowns(physics, data0):
+    """Every (speed, start gap) case in one vmapped rollout; returns (cases, outputs).
+
+    The cascade flies the descent, as in the environment: the set-point moves down at v,
+    v * pos_d / pos_p below the drone, where the z loop's P and D terms cancel, so the thrust
+    holds the weight and the drone keeps v until its feet touch; after that the set-point
+    runs on below the plate and the cascade presses the drone onto it.
+    """
+    mj_model = models.load_model(physics.model.opt.timestep)
+    mj_data = mujoco.MjData(mj_model)
+    mujoco.mj_forward(mj_model, mj_data)
+    geom = mj_model.geom(C.INNER_AREA_GEOM)
+    inner_top = mj_data.geom(C.INNER_AREA_GEOM).xpos[2] + geom.size[2]
+    target = mj_data.site(C.LANDING_SITE).xpos
+    gains = pid.PIDGains()
+    lag = gains.pos_d[2] / gains.pos_p[2]  # s
+    dv = physics.ids.drone_qvel
+    t = CONTROL_DT * np.arange(TOUCHDOWN_HORIZON)
+    gaps = POLICY_DT * np.arange(1, TOUCHDOWN_HEIGHTS + 1) / TOUCHDOWN_HEIGHTS  # per m/s
+    phases = np.round(gaps / float(physics.model.opt.timestep), 6) % 1.0  # of the physics step
+    assert len(np.unique(phases)) >= 8, "the start gaps miss phases of the physics step"
+    cases, qpos, qvel, setpoints = [], [], [], []
+    for speed in TOUCHDOWN_SPEEDS:
+        for gap in speed * gaps:  # feet above the inner area
+            start = np.array([target[0], target[1], inner_top + FOOT_DROP + gap])
+            velocity = np.zeros(physics.model.nv)
+            velocity[dv + 2] = -speed
+            setpoint = np.tile(start, (TOUCHDOWN_HORIZON, 1))
+            setpoint[:, 2] -= speed * (t + lag)
+            cases.append((speed, gap))
+            qpos.append(drone_qpos(physics, data0, start))
+            qvel.append(velocity)
+            setpoints.append(setpoint)
+
+    def rollout(qpos0, qvel0, setpoints):
+        def body(carry, setpoint):
+            data, ctrl = carry
+            data, ctrl, touched = P.control_step(physics, data, ctrl, setpoint, jnp.zeros(2))
+            return (data, ctrl), (touched, P.drone_pose(physics, data)[2])
+
+        data = data0.replace(qpos=qpos0, qvel=qvel0)
+        return jax.lax.scan(body, (data, P.init_controller()), setpoints)[1]
+
+    touched, vel = jax.jit(jax.vmap(rollout))(f32(np.stack(qpos)), f32(np.stack(qvel)),
+                                              f32(np.stack(setpoints)))
+    return np.array(cases), dict(touched=np.asarray(touched), vel=np.asarray(vel))
+
+
+@pytest.mark.parametrize("speed", TOUCHDOWN_SPEEDS)
+def test_touchdown_at_speed_lands_on_the_inner_area(touchdowns, speed):
+    """Every start gap: inner area touched and held for t_land, never a collision.
+
+    Collision as in the environment: the floor, the chassis, or the outer area without
+    the inner one, at any control step.
+    """
+    cases, out = touchdowns
+    inner, outer, chassis, floor = (out["touched"][..., P.TOUCH_CATEGORIES.index(c)]
+                                    for c in P.TOUCH_CATEGORIES)
+    failures = []
+    members = np.flatnonzero(cases[:, 0] == speed)
+    for m in members:
+        gap = cases[m, 1]
+        anything = inner[m] | outer[m] | chassis[m] | floor[m]
+        assert anything.any(), f"gap {gap * 1000:.1f} mm: never touched down"
+        first = int(np.argmax(anything))
+        impact = -out["vel"][m, first - 1, 2] if first else speed
+        assert abs(impact - speed) < 0.05 * speed, f"impact at {impact:.3f} m/s, not {speed}"
+        what = [name for name, hit in (("chassis", chassis[m]), ("floor", floor[m]),
+                                       ("outer only", outer[m] & ~inner[m])) if hit.any()]
+        if not inner[m, -LANDING_CONTROL_STEPS:].all():
+            what.append("inner contact not held")
+        if what:
+            failures.append(f"gap {gap * 1000:.1f} mm: {', '.join(what)}")
+    print(f"\ntouchdown at {speed} m/s: {len(members) - len(failures)}/{len(members)} landed")
+    assert not failures, f"{len(failures)}/{len(members)} failed: {failures}"
+
+
+# --- 8. vmap equals separate runs -------------------------------------------------------------------------
 def test_vmap_matches_separate_runs(physics, data0, rollout_batch, rollout_one):
     """A vmapped batch of 8 (each its own set-point and task) equals 8 single runs.
 
