@@ -2,8 +2,8 @@
 
 Cost: one vmapped rollout of a 16-member scenario batch for 10 s of simulated time covers
 the hover, step-response, roll/yaw, UGV-task and carried-drone tests (one compile); the
-batch-versus-single test compiles one batch-of-8 and one single-env rollout of 1 s; the
-model and mixer tests use MuJoCo C. Run with ``pytest -s`` to see the measured figures.
+touchdown tests one 64-member rollout of 0.8 s; the batch-versus-single test compiles one
+batch-of-8 and one single-env rollout of 1 s; the model and mixer tests use MuJoCo C. Run with ``pytest -s`` to see the measured figures.
 """
 
 import math
@@ -154,6 +154,24 @@ def test_model_constants_match_spec():
     assert _close(pos[0, 0] - pos[1, 0], C.HUSKY_WHEELBASE)
     # The chassis frame sits at axle height, a few mm of tyre sag below the wheel radius.
     assert C.HUSKY_WHEEL_RADIUS - 0.01 < husky.pos[2] <= C.HUSKY_WHEEL_RADIUS
+
+
+def test_landing_deck_sits_on_the_chassis_with_the_target_on_the_inner_area():
+    """Both landing areas rest on the chassis top; the inner one is 4 mm proud of the outer,
+    and the landing-target site lies at the centre of its top surface."""
+    model = models.load_model()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    top = lambda name: data.geom(name).xpos[2] + model.geom(name).size[2]
+    bottom = lambda name: data.geom(name).xpos[2] - model.geom(name).size[2]
+    chassis_top = top(C.CHASSIS_GEOM)
+    for area in (C.OUTER_AREA_GEOM, C.INNER_AREA_GEOM):
+        assert bottom(area) == pytest.approx(chassis_top, abs=1e-9)
+    assert top(C.INNER_AREA_GEOM) - top(C.OUTER_AREA_GEOM) == pytest.approx(0.004, abs=1e-9)
+    inner_centre = data.geom(C.INNER_AREA_GEOM).xpos
+    np.testing.assert_allclose(data.site(C.LANDING_SITE).xpos,
+                               [inner_centre[0], inner_centre[1], top(C.INNER_AREA_GEOM)],
+                               atol=1e-9)
 
 
 def test_ugv_starts_at_rest():
