@@ -23,8 +23,10 @@ class SceneIds:
 
 
 def load_model(physics_dt: float | None = None) -> mujoco.MjModel:
-    """Loads ``models/scene.xml``; ``physics_dt`` overrides its integration timestep."""
+    """Loads ``models/scene.xml`` with gravity ``constants.GRAVITY`` (the cascade's ``g``);
+    ``physics_dt`` overrides its integration timestep."""
     model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model.opt.gravity[:] = (0.0, 0.0, -C.GRAVITY)
     if physics_dt is not None:
         model.opt.timestep = physics_dt
     return model

@@ -1,5 +1,6 @@
 <!-- The landing scene: floor, the Husky at the origin heading +x, the Crazyflie at the
-     paper's nominal start pose. Only the contact pairs that matter exist (every geom has
+     paper's nominal start pose. Gravity is not set here: mjx_landing.models.load_model sets
+     it from constants.GRAVITY, the number the cascade PID uses. Only the contact pairs that matter exist (every geom has
      contype = conaffinity = 0; the pairs below are explicit): wheels on the floor, and the
      drone's four feet against the floor, the chassis and both landing areas. Contact
      sensors (data="found") tell the environment what the drone touches.

@@ -132,7 +132,7 @@ def test_models_load_in_mujoco_and_mjx(path):
 
 
 def test_model_constants_match_spec():
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = models.load_model()
     drone = model.body(C.DRONE_BODY)
     assert _close(drone.mass[0], C.CF_MASS)
     assert _close(model.body_subtreemass[drone.id], C.CF_MASS)  # geoms carry no mass
@@ -180,7 +180,7 @@ def test_ugv_starts_at_rest():
     A chassis started exactly at the wheel radius put every wheel contact at distance 0,
     on or off by float rounding: a random first-step yaw kick, different in a batch.
     """
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = models.load_model()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     wheels = {model.geom(f"{j}_geom").id for j in C.WHEEL_JOINTS}
@@ -199,9 +199,26 @@ def test_ugv_starts_at_rest():
     assert np.abs(data.qvel[model.joint(C.UGV_JOINT).dofadr[0] :][:6]).max() < 1e-3
 
 
+def test_scene_gravity_is_the_controllers(physics):
+    """One gravity: the scene falls at constants.GRAVITY, the cascade's g, so rotor thrusts
+    summing to m g hold a drone still (MuJoCo C, 1 s)."""
+    assert pid.PIDGains().gravity == C.GRAVITY
+    gravity = (0.0, 0.0, -C.GRAVITY)
+    np.testing.assert_allclose(np.asarray(physics.model.opt.gravity), gravity, rtol=1e-6)  # MJX
+    model = models.load_model()
+    np.testing.assert_array_equal(model.opt.gravity, gravity)
+    data = mujoco.MjData(model)
+    rotors = [model.actuator(n).id for n in C.ROTOR_ACTUATORS]
+    data.ctrl[rotors] = C.CF_MASS * C.GRAVITY / len(rotors)
+    for _ in range(int(1.0 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    vel = data.qvel[model.joint(C.DRONE_JOINT).dofadr[0] :][:3]
+    assert np.abs(vel).max() < 1e-5, vel  # 9.81 in the scene against 9.8: 0.01 m/s
+
+
 def test_rotor_actuators_match_spec():
     """Rotor sites at ROTOR_POSITIONS; drag torque km/kf * thrust with ROTOR_YAW_SIGNS."""
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = models.load_model()
     for i, name in enumerate(C.ROTOR_ACTUATORS):
         act = model.actuator(name)
         site = model.site(int(act.trnid[0]))
