@@ -25,7 +25,7 @@ class DriveGains:
     yaw_p: float = 2.0  # (rad/s) per (rad/s) of yaw-rate error
     yaw_i: float = 8.0  # (rad/s) per (rad/s * s)
     integral_limit: float = 3.0  # clip of both integrators
-    max_wheel_speed: float = 12.0  # rad/s
+    max_wheel_speed: float = C.HUSKY_MAX_SPEED / C.HUSKY_WHEEL_RADIUS  # rad/s: top speed at the rim
 
 
 @struct.dataclass

@@ -1,6 +1,6 @@
 """CPU tests of the physics core: models, cascade PID, mixer, skid-steer drive, MJX stepping.
 
-Cost: one vmapped rollout of a 16-member scenario batch for 10 s of simulated time covers
+Cost: one vmapped rollout of an 18-member scenario batch for 10 s of simulated time covers
 the hover, step-response, roll/yaw, UGV-task and carried-drone tests (one compile); the
 touchdown tests one 64-member rollout of 0.8 s; the batch-versus-single test compiles one
 batch-of-8 and one single-env rollout of 1 s; the model and mixer tests use MuJoCo C. Run with ``pytest -s`` to see the measured figures.
@@ -67,9 +67,12 @@ def hover_point(data0, physics):
 # --- The shared scenario batch ------------------------------------------------------------------
 # Members: 0 hover; 1-3 a +0.2 m set-point step along x, y, z; 4 a diagonal step (all three
 # at once); 5 a drone resting on the inner area, motors off, carried straight; 6 the same
-# carried through a turn; 7-15 the nine training tasks (UGV driven, drone hovering).
+# carried through a turn; 7-16 the nine training tasks and the unseen one (UGV driven,
+# drone hovering); 17 the UGV commanded twice its top speed.
 HOVER, STEP_X, STEP_Y, STEP_Z, STEP_DIAG, CARRY, CARRY_TURN = range(7)
 TASK0 = 7
+UGV_TASKS = (*C.TRAINING_TASKS, C.UNSEEN_TASK)
+TOP_SPEED = TASK0 + len(UGV_TASKS)
 CARRY_TURN_TASK = (0.2, math.pi / 4)
 LAST_8S = slice(HORIZON - int(8.0 / CONTROL_DT), HORIZON)
 
@@ -100,8 +103,9 @@ def scenarios(physics, data0, rollout_batch):
         carry_cmd[CARRY_SETTLE:] = command
         add(drone_qpos(physics, data0, rest), rest, carry_cmd, False)
     assert len(qpos) == TASK0
-    for speed, turn in C.TRAINING_TASKS:
+    for speed, turn in (*UGV_TASKS, (2 * C.HUSKY_MAX_SPEED, 0.0)):
         add(hover_q, hover, np.tile([speed, turn], (HORIZON, 1)), True)
+    assert len(qpos) == TOP_SPEED + 1
 
     inputs = dict(
         qpos=f32(np.stack(qpos)),
@@ -348,12 +352,12 @@ def test_ugv_tracks_every_task(scenarios):
     failures = []
     print("\ntask (v m/s, w rad/s): mean speed over 10 s / over the last 8 s, turn rate over"
           " the last 8 s")
-    for j, (speed, turn) in enumerate(C.TRAINING_TASKS):
+    for j, (speed, turn) in enumerate(UGV_TASKS):
         member = TASK0 + j
         assert out["finite"][member].all()
         motion = out["ugv"][member]
         v_all, v, w = motion[:, 0].mean(), motion[LAST_8S, 0].mean(), motion[LAST_8S, 1].mean()
-        print(f"  ({speed:.1f}, {turn:+.3f}): v {v_all:.4f} / {v:.4f} ({(v / speed - 1) * 100:+.1f} %)"
+        print(f"  ({speed:.2f}, {turn:+.3f}): v {v_all:.4f} / {v:.4f} ({(v / speed - 1) * 100:+.1f} %)"
               f", w {w:+.4f}" + (f" ({(w / turn - 1) * 100:+.1f} %)" if turn else ""))
         if abs(v - speed) > 0.10 * speed:
             failures.append(f"task {(speed, turn)}: speed {v:.4f}")
@@ -377,15 +381,25 @@ def test_ugv_drives_smoothly(scenarios):
     failures = []
     print("\ntask: mean |dv| (m/s), mean |dw| (rad/s) per control step, plate height range (mm),"
           " last 8 s")
-    for j, (speed, turn) in enumerate(C.TRAINING_TASKS):
+    for j, (speed, turn) in enumerate(UGV_TASKS):
         member = TASK0 + j
         ringing = np.abs(np.diff(out["ugv"][member, LAST_8S], axis=0)).mean(axis=0)
         plate = np.ptp(out["target"][member, LAST_8S, 2])
-        print(f"  ({speed:.1f}, {turn:+.3f}): {ringing[0]:.1e}, {ringing[1]:.1e}, {plate * 1000:.2f}")
+        print(f"  ({speed:.2f}, {turn:+.3f}): {ringing[0]:.1e}, {ringing[1]:.1e}, {plate * 1000:.2f}")
         if ringing[0] > 0.005 or ringing[1] > 0.01 or plate > 0.005:
             failures.append(f"task {(speed, turn)}: |dv| {ringing[0]:.4f}, |dw| {ringing[1]:.4f}, "
                             f"plate range {plate:.4f} m")
     assert not failures, failures
+
+
+def test_ugv_top_speed_is_the_huskys(scenarios):
+    """Commanded twice its top speed, the UGV drives at the Husky's (the wheel-speed clip
+    of drive.DriveGains is that speed at the rim), last 2 s."""
+    _, out = scenarios
+    assert out["finite"][TOP_SPEED].all()
+    v = out["ugv"][TOP_SPEED, -int(2.0 / CONTROL_DT):, 0].mean()
+    print(f"\ncommanded {2 * C.HUSKY_MAX_SPEED} m/s: drives {v:.4f} m/s")
+    assert 0.95 * C.HUSKY_MAX_SPEED < v <= C.HUSKY_MAX_SPEED
 
 
 # --- 6. A landed drone is carried ----------------------------------------------------------------------
