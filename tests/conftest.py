@@ -66,7 +66,7 @@ def make_rollout(physics: P.Physics, data0: mjx.Data):
 
 @pytest.fixture(scope="session")
 def physics() -> P.Physics:
-    """The default physics bundle (control 0.02 s, physics 0.01 s)."""
+    """The default physics bundle (control and physics steps 0.02 s)."""
     return P.make_physics()
 
 
