@@ -1,9 +1,9 @@
 """CPU tests of the physics core: models, cascade PID, mixer, skid-steer drive, MJX stepping.
 
-Cost: one vmapped rollout of a 16-member scenario batch for 10 s of simulated time covers
+Cost: one vmapped rollout of an 18-member scenario batch for 10 s of simulated time covers
 the hover, step-response, roll/yaw, UGV-task and carried-drone tests (one compile); the
-batch-versus-single test compiles one batch-of-8 and one single-env rollout of 1 s; the
-model and mixer tests use MuJoCo C. Run with ``pytest -s`` to see the measured figures.
+touchdown tests one 64-member rollout of 0.8 s; the batch-versus-single test compiles one
+batch-of-8 and one single-env rollout of 1 s; the model and mixer tests use MuJoCo C. Run with ``pytest -s`` to see the measured figures.
 """
 
 import math
@@ -16,8 +16,10 @@ import pytest
 from mujoco import mjx
 
 from mjx_landing import constants as C
+from mjx_landing import models
 from mjx_landing import physics as P
 from mjx_landing import pid
+from mjx_landing.config import EnvConfig
 
 CONTROL_DT = 0.02
 HORIZON = 500  # control steps: 10 s
@@ -65,9 +67,12 @@ def hover_point(data0, physics):
 # --- The shared scenario batch ------------------------------------------------------------------
 # Members: 0 hover; 1-3 a +0.2 m set-point step along x, y, z; 4 a diagonal step (all three
 # at once); 5 a drone resting on the inner area, motors off, carried straight; 6 the same
-# carried through a turn; 7-15 the nine training tasks (UGV driven, drone hovering).
+# carried through a turn; 7-16 the nine training tasks and the unseen one (UGV driven,
+# drone hovering); 17 the UGV commanded twice its top speed.
 HOVER, STEP_X, STEP_Y, STEP_Z, STEP_DIAG, CARRY, CARRY_TURN = range(7)
 TASK0 = 7
+UGV_TASKS = (*C.TRAINING_TASKS, C.UNSEEN_TASK)
+TOP_SPEED = TASK0 + len(UGV_TASKS)
 CARRY_TURN_TASK = (0.2, math.pi / 4)
 LAST_8S = slice(HORIZON - int(8.0 / CONTROL_DT), HORIZON)
 
@@ -98,8 +103,9 @@ def scenarios(physics, data0, rollout_batch):
         carry_cmd[CARRY_SETTLE:] = command
         add(drone_qpos(physics, data0, rest), rest, carry_cmd, False)
     assert len(qpos) == TASK0
-    for speed, turn in C.TRAINING_TASKS:
+    for speed, turn in (*UGV_TASKS, (2 * C.HUSKY_MAX_SPEED, 0.0)):
         add(hover_q, hover, np.tile([speed, turn], (HORIZON, 1)), True)
+    assert len(qpos) == TOP_SPEED + 1
 
     inputs = dict(
         qpos=f32(np.stack(qpos)),
@@ -130,7 +136,7 @@ def test_models_load_in_mujoco_and_mjx(path):
 
 
 def test_model_constants_match_spec():
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = models.load_model()
     drone = model.body(C.DRONE_BODY)
     assert _close(drone.mass[0], C.CF_MASS)
     assert _close(model.body_subtreemass[drone.id], C.CF_MASS)  # geoms carry no mass
@@ -154,13 +160,31 @@ def test_model_constants_match_spec():
     assert C.HUSKY_WHEEL_RADIUS - 0.01 < husky.pos[2] <= C.HUSKY_WHEEL_RADIUS
 
 
+def test_landing_deck_sits_on_the_chassis_with_the_target_on_the_inner_area():
+    """Both landing areas rest on the chassis top; the inner one is 4 mm proud of the outer,
+    and the landing-target site lies at the centre of its top surface."""
+    model = models.load_model()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    top = lambda name: data.geom(name).xpos[2] + model.geom(name).size[2]
+    bottom = lambda name: data.geom(name).xpos[2] - model.geom(name).size[2]
+    chassis_top = top(C.CHASSIS_GEOM)
+    for area in (C.OUTER_AREA_GEOM, C.INNER_AREA_GEOM):
+        assert bottom(area) == pytest.approx(chassis_top, abs=1e-9)
+    assert top(C.INNER_AREA_GEOM) - top(C.OUTER_AREA_GEOM) == pytest.approx(0.004, abs=1e-9)
+    inner_centre = data.geom(C.INNER_AREA_GEOM).xpos
+    np.testing.assert_allclose(data.site(C.LANDING_SITE).xpos,
+                               [inner_centre[0], inner_centre[1], top(C.INNER_AREA_GEOM)],
+                               atol=1e-9)
+
+
 def test_ugv_starts_at_rest():
     """All four wheels touch the floor at the start, and the chassis does not move (MuJoCo C).
 
     A chassis started exactly at the wheel radius put every wheel contact at distance 0,
     on or off by float rounding: a random first-step yaw kick, different in a batch.
     """
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = models.load_model()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     wheels = {model.geom(f"{j}_geom").id for j in C.WHEEL_JOINTS}
@@ -179,9 +203,26 @@ def test_ugv_starts_at_rest():
     assert np.abs(data.qvel[model.joint(C.UGV_JOINT).dofadr[0] :][:6]).max() < 1e-3
 
 
+def test_scene_gravity_is_the_controllers(physics):
+    """One gravity: the scene falls at constants.GRAVITY, the cascade's g, so rotor thrusts
+    summing to m g hold a drone still (MuJoCo C, 1 s)."""
+    assert pid.PIDGains().gravity == C.GRAVITY
+    gravity = (0.0, 0.0, -C.GRAVITY)
+    np.testing.assert_allclose(np.asarray(physics.model.opt.gravity), gravity, rtol=1e-6)  # MJX
+    model = models.load_model()
+    np.testing.assert_array_equal(model.opt.gravity, gravity)
+    data = mujoco.MjData(model)
+    rotors = [model.actuator(n).id for n in C.ROTOR_ACTUATORS]
+    data.ctrl[rotors] = C.CF_MASS * C.GRAVITY / len(rotors)
+    for _ in range(int(1.0 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    vel = data.qvel[model.joint(C.DRONE_JOINT).dofadr[0] :][:3]
+    assert np.abs(vel).max() < 1e-5, vel  # 9.81 in the scene against 9.8: 0.01 m/s
+
+
 def test_rotor_actuators_match_spec():
     """Rotor sites at ROTOR_POSITIONS; drag torque km/kf * thrust with ROTOR_YAW_SIGNS."""
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = models.load_model()
     for i, name in enumerate(C.ROTOR_ACTUATORS):
         act = model.actuator(name)
         site = model.site(int(act.trnid[0]))
@@ -311,12 +352,12 @@ def test_ugv_tracks_every_task(scenarios):
     failures = []
     print("\ntask (v m/s, w rad/s): mean speed over 10 s / over the last 8 s, turn rate over"
           " the last 8 s")
-    for j, (speed, turn) in enumerate(C.TRAINING_TASKS):
+    for j, (speed, turn) in enumerate(UGV_TASKS):
         member = TASK0 + j
         assert out["finite"][member].all()
         motion = out["ugv"][member]
         v_all, v, w = motion[:, 0].mean(), motion[LAST_8S, 0].mean(), motion[LAST_8S, 1].mean()
-        print(f"  ({speed:.1f}, {turn:+.3f}): v {v_all:.4f} / {v:.4f} ({(v / speed - 1) * 100:+.1f} %)"
+        print(f"  ({speed:.2f}, {turn:+.3f}): v {v_all:.4f} / {v:.4f} ({(v / speed - 1) * 100:+.1f} %)"
               f", w {w:+.4f}" + (f" ({(w / turn - 1) * 100:+.1f} %)" if turn else ""))
         if abs(v - speed) > 0.10 * speed:
             failures.append(f"task {(speed, turn)}: speed {v:.4f}")
@@ -340,15 +381,25 @@ def test_ugv_drives_smoothly(scenarios):
     failures = []
     print("\ntask: mean |dv| (m/s), mean |dw| (rad/s) per control step, plate height range (mm),"
           " last 8 s")
-    for j, (speed, turn) in enumerate(C.TRAINING_TASKS):
+    for j, (speed, turn) in enumerate(UGV_TASKS):
         member = TASK0 + j
         ringing = np.abs(np.diff(out["ugv"][member, LAST_8S], axis=0)).mean(axis=0)
         plate = np.ptp(out["target"][member, LAST_8S, 2])
-        print(f"  ({speed:.1f}, {turn:+.3f}): {ringing[0]:.1e}, {ringing[1]:.1e}, {plate * 1000:.2f}")
+        print(f"  ({speed:.2f}, {turn:+.3f}): {ringing[0]:.1e}, {ringing[1]:.1e}, {plate * 1000:.2f}")
         if ringing[0] > 0.005 or ringing[1] > 0.01 or plate > 0.005:
             failures.append(f"task {(speed, turn)}: |dv| {ringing[0]:.4f}, |dw| {ringing[1]:.4f}, "
                             f"plate range {plate:.4f} m")
     assert not failures, failures
+
+
+def test_ugv_top_speed_is_the_huskys(scenarios):
+    """Commanded twice its top speed, the UGV drives at the Husky's (the wheel-speed clip
+    of drive.DriveGains is that speed at the rim), last 2 s."""
+    _, out = scenarios
+    assert out["finite"][TOP_SPEED].all()
+    v = out["ugv"][TOP_SPEED, -int(2.0 / CONTROL_DT):, 0].mean()
+    print(f"\ncommanded {2 * C.HUSKY_MAX_SPEED} m/s: drives {v:.4f} m/s")
+    assert 0.95 * C.HUSKY_MAX_SPEED < v <= C.HUSKY_MAX_SPEED
 
 
 # --- 6. A landed drone is carried ----------------------------------------------------------------------
@@ -390,7 +441,98 @@ def test_resting_drone_is_carried_through_a_turn(scenarios):
     assert 0.0 < rel[end, 2] < FOOT_DROP + 0.005
 
 
-# --- 7. vmap equals separate runs -------------------------------------------------------------------------
+# --- 7. Touchdown at speed --------------------------------------------------------------------------------
+# A drone descending straight onto the parked UGV's inner area must land there at every
+# speed the policy can reach, whatever the phase of the 0.02 s physics step at which its
+# feet arrive (a foot moves v * dt between two collision checks). 0.45 m/s is the cascade's
+# own fastest descent under a full "down" action; faster ones come from falls.
+TOUCHDOWN_SPEEDS = (0.3, 0.45, 0.8, 1.0)  # m/s
+TOUCHDOWN_HEIGHTS = 16  # start gaps per speed, evenly spaced over one policy step of travel
+ENV = EnvConfig()
+POLICY_DT = ENV.control_dt * ENV.control_steps
+LANDING_CONTROL_STEPS = ENV.landing_steps * ENV.control_steps
+TOUCHDOWN_HORIZON = round(POLICY_DT / CONTROL_DT) + LANDING_CONTROL_STEPS + 10  # control steps
+
+
+@pytest.fixture(scope="module")
+def touchdowns(physics, data0):
+    """Every (speed, start gap) case in one vmapped rollout; returns (cases, outputs).
+
+    The cascade flies the descent, as in the environment: the set-point moves down at v,
+    v * pos_d / pos_p below the drone, where the z loop's P and D terms cancel, so the thrust
+    holds the weight and the drone keeps v until its feet touch; after that the set-point
+    runs on below the plate and the cascade presses the drone onto it.
+    """
+    mj_model = models.load_model(physics.model.opt.timestep)
+    mj_data = mujoco.MjData(mj_model)
+    mujoco.mj_forward(mj_model, mj_data)
+    geom = mj_model.geom(C.INNER_AREA_GEOM)
+    inner_top = mj_data.geom(C.INNER_AREA_GEOM).xpos[2] + geom.size[2]
+    target = mj_data.site(C.LANDING_SITE).xpos
+    gains = pid.PIDGains()
+    lag = gains.pos_d[2] / gains.pos_p[2]  # s
+    dv = physics.ids.drone_qvel
+    t = CONTROL_DT * np.arange(TOUCHDOWN_HORIZON)
+    gaps = POLICY_DT * np.arange(1, TOUCHDOWN_HEIGHTS + 1) / TOUCHDOWN_HEIGHTS  # per m/s
+    phases = np.round(gaps / float(physics.model.opt.timestep), 6) % 1.0  # of the physics step
+    assert len(np.unique(phases)) >= 8, "the start gaps miss phases of the physics step"
+    cases, qpos, qvel, setpoints = [], [], [], []
+    for speed in TOUCHDOWN_SPEEDS:
+        for gap in speed * gaps:  # feet above the inner area
+            start = np.array([target[0], target[1], inner_top + FOOT_DROP + gap])
+            velocity = np.zeros(physics.model.nv)
+            velocity[dv + 2] = -speed
+            setpoint = np.tile(start, (TOUCHDOWN_HORIZON, 1))
+            setpoint[:, 2] -= speed * (t + lag)
+            cases.append((speed, gap))
+            qpos.append(drone_qpos(physics, data0, start))
+            qvel.append(velocity)
+            setpoints.append(setpoint)
+
+    def rollout(qpos0, qvel0, setpoints):
+        def body(carry, setpoint):
+            data, ctrl = carry
+            data, ctrl, touched = P.control_step(physics, data, ctrl, setpoint, jnp.zeros(2))
+            return (data, ctrl), (touched, P.drone_pose(physics, data)[2])
+
+        data = data0.replace(qpos=qpos0, qvel=qvel0)
+        return jax.lax.scan(body, (data, P.init_controller()), setpoints)[1]
+
+    touched, vel = jax.jit(jax.vmap(rollout))(f32(np.stack(qpos)), f32(np.stack(qvel)),
+                                              f32(np.stack(setpoints)))
+    return np.array(cases), dict(touched=np.asarray(touched), vel=np.asarray(vel))
+
+
+@pytest.mark.parametrize("speed", TOUCHDOWN_SPEEDS)
+def test_touchdown_at_speed_lands_on_the_inner_area(touchdowns, speed):
+    """Every start gap: inner area touched and held for t_land, never a collision.
+
+    Collision as in the environment: the floor, the chassis, or the outer area without
+    the inner one, at any control step.
+    """
+    cases, out = touchdowns
+    inner, outer, chassis, floor = (out["touched"][..., P.TOUCH_CATEGORIES.index(c)]
+                                    for c in P.TOUCH_CATEGORIES)
+    failures = []
+    members = np.flatnonzero(cases[:, 0] == speed)
+    for m in members:
+        gap = cases[m, 1]
+        anything = inner[m] | outer[m] | chassis[m] | floor[m]
+        assert anything.any(), f"gap {gap * 1000:.1f} mm: never touched down"
+        first = int(np.argmax(anything))
+        impact = -out["vel"][m, first - 1, 2] if first else speed
+        assert abs(impact - speed) < 0.05 * speed, f"impact at {impact:.3f} m/s, not {speed}"
+        what = [name for name, hit in (("chassis", chassis[m]), ("floor", floor[m]),
+                                       ("outer only", outer[m] & ~inner[m])) if hit.any()]
+        if not inner[m, -LANDING_CONTROL_STEPS:].all():
+            what.append("inner contact not held")
+        if what:
+            failures.append(f"gap {gap * 1000:.1f} mm: {', '.join(what)}")
+    print(f"\ntouchdown at {speed} m/s: {len(members) - len(failures)}/{len(members)} landed")
+    assert not failures, f"{len(failures)}/{len(members)} failed: {failures}"
+
+
+# --- 8. vmap equals separate runs -------------------------------------------------------------------------
 def test_vmap_matches_separate_runs(physics, data0, rollout_batch, rollout_one):
     """A vmapped batch of 8 (each its own set-point and task) equals 8 single runs.
 
