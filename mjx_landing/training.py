@@ -406,15 +406,17 @@ def farewell(run: Run, started: float, stopped_by: int | None, say) -> None:
         f"({run.clock.summary()}); {reached}policy at {run_dir / runfolder.POLICY}")
 
 
-def train(cfg: TrainConfig, stream=sys.stdout, started: float | None = None) -> TrainResult:
-    """Trains as ``cfg`` says and fills the run folder; ``started``: the process's start
-    (time.time(); default: now), from which times to target are counted.
+def train(cfg: TrainConfig, stream=None, started: float | None = None) -> TrainResult:
+    """Trains as ``cfg`` says and fills the run folder, printing progress to ``stream``
+    (default: stdout); ``started``: the process's start (time.time(); default: now), from
+    which times to target are counted.
 
     With ``cfg.resume`` it continues that run (its folder must be ``cfg.out``) from its
     newest readable checkpoint. Multi-host: ``jax.distributed.initialize`` comes first,
     every process trains its share of the environments, only process 0 writes.
     """
     started = time.time() if started is None else started
+    stream = sys.stdout if stream is None else stream
     distributed.initialize(cfg)  # before anything starts a JAX backend
     out = pathlib.Path(cfg.out).expanduser()
     if cfg.resume and pathlib.Path(cfg.resume).expanduser().resolve() != out.resolve():
