@@ -57,7 +57,7 @@ with contextlib.redirect_stdout(sys.stderr):
     from mjx_landing import env as landing_env
     from mjx_landing import models
     from mjx_landing import physics as P
-    from mjx_landing import signals, training, wrappers
+    from mjx_landing import export, signals, training, wrappers
 
 FIGURES = ("raw", "env", "train", "time-to-target")
 UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s",
@@ -91,7 +91,7 @@ class Reporter:
         first = jax.devices()[0]
         self.common = {
             "device": {"kind": first.device_kind, "platform": first.platform},
-            "versions": training.library_versions(),
+            "versions": export.library_versions(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "commit": _git_commit(),
         }

@@ -1,16 +1,20 @@
-"""Export Brax PPO policy parameters to a self-describing ``policy.npz``.
+"""Export PPO policy parameters to a self-describing ``policy.npz``.
 
 The file holds plain arrays -- ``obs_mean``, ``obs_std`` (the observation normaliser),
 ``layer{i}_weight`` / ``layer{i}_bias`` of the policy MLP, in order -- and ``metadata``, a
 JSON string (see ``metadata``). ``mjx_landing.inference`` reads it with numpy alone.
 """
 
+import dataclasses
 import json
 import os
 import pathlib
 import tempfile
+from importlib import metadata
 
 import numpy as np
+
+from mjx_landing import constants as C
 
 FORMAT = "mjx_landing.policy/1"
 
@@ -67,3 +71,36 @@ def save_policy(path, normalizer_params, policy_params, metadata: dict) -> None:
     meta = {"format": FORMAT, "num_layers": sum(k.endswith("_weight") for k in arrays), **metadata}
     arrays["metadata"] = np.array(json.dumps(meta, sort_keys=True))
     atomic_write(pathlib.Path(path), lambda f: np.savez(f, **arrays))
+
+
+def library_versions() -> dict[str, str]:
+    out = {}
+    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def policy_metadata(cfg, env) -> dict:
+    """What policy.npz says of itself: interfaces, network, environment, versions (``cfg``
+    a TrainConfig, ``env`` the LandingEnv it trained in)."""
+    from mjx_landing.env import ACTION_NAMES, OBSERVATION_NAMES  # the env module brings MJX along
+
+    return {
+        "observation_names": list(OBSERVATION_NAMES),
+        "observation_size": env.observation_size,
+        "action_names": list(ACTION_NAMES),
+        "action_size": env.action_size,
+        "action_limit": env.config.action_limit,
+        "action_unit": "m (position offset = action * action_limit)",
+        "activation": cfg.ppo.activation,
+        "hidden_sizes": list(cfg.ppo.hidden_sizes),
+        "policy_interval_s": env.dt,
+        "control_interval_s": env.config.control_dt,
+        "training_tasks": [list(t) for t in env.config.tasks],
+        "unseen_task": list(C.UNSEEN_TASK),
+        "env_config": dataclasses.asdict(env.config),
+        "versions": library_versions(),
+    }

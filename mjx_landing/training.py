@@ -16,7 +16,6 @@ import pathlib
 import signal
 import sys
 import time
-from importlib import metadata
 
 import jax
 import numpy as np
@@ -90,38 +89,9 @@ def enable_compile_cache(path: str) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-def library_versions() -> dict[str, str]:
-    out = {}
-    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
-
-
 def device_info(devices: int) -> dict:
     first = jax.devices()[0]
     return {"kind": first.device_kind, "platform": first.platform, "count": devices}
-
-
-def policy_metadata(cfg: TrainConfig, env) -> dict:
-    return {
-        "observation_names": list(landing_env.OBSERVATION_NAMES),
-        "observation_size": env.observation_size,
-        "action_names": list(landing_env.ACTION_NAMES),
-        "action_size": env.action_size,
-        "action_limit": env.config.action_limit,
-        "action_unit": "m (position offset = action * action_limit)",
-        "activation": cfg.ppo.activation,
-        "hidden_sizes": list(cfg.ppo.hidden_sizes),
-        "policy_interval_s": env.dt,
-        "control_interval_s": env.config.control_dt,
-        "training_tasks": [list(t) for t in env.config.tasks],
-        "unseen_task": list(C.UNSEEN_TASK),
-        "env_config": dataclasses.asdict(env.config),
-        "versions": library_versions(),
-    }
 
 
 def setup(cfg: TrainConfig) -> Setup:
@@ -212,7 +182,7 @@ class Run:
                  clock: progress.CompileClock, writes):
         self.s, self.run_dir, self.state, self.book = s, run_dir, state, book
         self.report, self.clock, self.writes = report, clock, writes
-        self.meta = policy_metadata(s.cfg, s.env)
+        self.meta = export.policy_metadata(s.cfg, s.env)
         self.train_s = 0.0  # seconds of training steps in this process, compiling left out
         self.trained = 0  # env steps trained in this process
         self.checkpointed = time.time()
@@ -328,7 +298,7 @@ def summary(run: Run, started: float, stopped_by: int | None) -> dict:
         "device": device_info(s.devices),
         "num_envs": cfg.ppo.num_envs,
         "seed": cfg.seed,
-        "versions": library_versions(),
+        "versions": export.library_versions(),
     }
 
 

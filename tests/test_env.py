@@ -1,6 +1,5 @@
 """The landing environment: compilation, observation, reward, episode semantics, tasks."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

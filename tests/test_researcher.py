@@ -13,7 +13,6 @@ import dataclasses
 import io
 import json
 import os
-import pathlib
 import re
 import shutil
 import signal

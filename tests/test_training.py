@@ -14,7 +14,7 @@ import pytest
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import compat, evaluation, export, inference, ppo, training
+from mjx_landing import compat, evaluation, export, inference, ppo
 from mjx_landing.config import PRESETS
 
 # One xdist worker runs every module that reads the suite's smoke training run.
