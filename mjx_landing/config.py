@@ -28,14 +28,18 @@ class EnvConfig:
     """t_land in policy steps: continuous contact with the inner area needed to land."""
     boundary: float = 5.0
     """d_boundary, m: farther than this from the landing-area centre is out of bounds."""
-    start_radius: float = 3.0
-    """Start distance from the landing-area centre, m."""
-    start_elevation: float = math.pi / 8
-    """Start elevation angle, rad."""
-    start_azimuth: float = math.pi / 2
-    """Start azimuth angle from +x, rad (pi/2: on the UGV's left, +y)."""
+    start_radius: tuple[float, float] = (3.0, 3.0)
+    """(low, high) start distance from the landing-area centre, m, drawn uniformly per
+    episode; (3, 3): the paper's fixed 3 m. A single number x means (x, x)."""
+    start_elevation: tuple[float, float] = (math.pi / 8, math.pi / 8)
+    """(low, high) start elevation angle above the horizontal, rad, uniform per episode;
+    the paper: pi/8."""
+    start_azimuth: tuple[float, float] = (math.pi / 2, math.pi / 2)
+    """(low, high) start azimuth from +x, rad, uniform per episode; the paper: pi/2 (on the
+    UGV's left, +y); (0, 2 pi): any direction."""
     start_deviation: float = 0.2
-    """Half-width of the uniform random deviation added to each start coordinate, m."""
+    """Half-width of the uniform random deviation added to each start coordinate, m (after
+    the radius, elevation and azimuth)."""
     reward_k: float = 0.001
     """k of eq. 4."""
     r_dock: float = 30.0
@@ -53,6 +57,48 @@ class EnvConfig:
     """Half-widths (m/s, rad/s) of a uniform perturbation of each training environment's
     task, drawn once per environment and kept (the UGV drives it, the policy observes it);
     (0, 0): the paper's exact tasks. Training only: evaluation uses the exact tasks."""
+
+    # --- Per-episode randomisation (mjx_landing/randomize.py), drawn on every reset. -----
+    # None (the default and every preset but "robust"): off, the code path is not even
+    # traced, so the episode is today's bit for bit; a (low, high) range of zero width at
+    # the nominal value gives the same episode through the randomised path (tested).
+    action_delay: tuple[int, int] | None = None
+    """(low, high) action latency K, policy steps, drawn uniformly from {low, ..., high} per
+    episode: the offset applied at step t is the one the policy output at step t - K (zero
+    offsets, i.e. hold position, for the first K steps). None: no delay line."""
+    obs_noise_pos: tuple[float, float] | None = None
+    """(low, high) standard deviation of Gaussian noise on the observed relative position,
+    m: the sigma is drawn uniformly per episode, the noise anew every policy step. Reward,
+    termination and metrics use the true state; the task command is never noisy. None: off."""
+    obs_noise_vel: tuple[float, float] | None = None
+    """(low, high) standard deviation of Gaussian noise on the observed relative velocity,
+    m/s, as obs_noise_pos. None: off."""
+    mass_scale: tuple[float, float] | None = None
+    """(low, high) factor on the drone's mass and rotational inertia, uniform per episode;
+    the PID keeps its nominal mass (so a heavier drone sags). None: off."""
+    thrust_scale: tuple[float, float] | None = None
+    """(low, high) factor on the rotors' thrust coefficient (with it, their drag torque),
+    uniform per episode; the PID keeps its nominal kf. None: off."""
+    wheel_friction: tuple[float, float] | None = None
+    """(low, high) sliding friction coefficient of the four tyre-floor contacts, uniform per
+    episode (the model's own: 0.8). None: the model's."""
+    task_box: tuple[tuple[float, float], tuple[float, float]] | None = None
+    """((v_low, v_high) m/s, (w_low, w_high) rad/s): each episode's task is drawn uniformly
+    from this box on reset (training, Brax's ``reset``) instead of from ``tasks``, and a
+    command change draws its new task from it. Excludes task_jitter. None: the ``tasks``."""
+    command_change_prob: float = 0.0
+    """Probability that an episode has one command change: at a random policy step
+    (command_change_steps) the UGV switches to a new task (from task_box, else another of
+    ``tasks``) and the observation shows the new command. 0: never."""
+    command_change_steps: tuple[int, int] = (5, 40)
+    """(low, high) policy step of the command change, uniform (inclusive); the default, 1-8
+    s into the episode, comes before most landings (6-9 s at the nominal start)."""
+
+    def __post_init__(self):
+        for name in ("start_radius", "start_elevation", "start_azimuth"):  # x -> (x, x)
+            value = getattr(self, name)
+            if isinstance(value, (int, float)):
+                object.__setattr__(self, name, (float(value), float(value)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,13 +209,20 @@ def _smoke() -> TrainConfig:
     )
 
 
+def _tuples(value):
+    """JSON lists (nested) back to the tuples they were written from."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
 def env_kwargs_from_json(values: dict) -> dict:
-    """``EnvConfig`` keyword arguments from their JSON form: its lists back to tuples."""
-    env = dict(values)
-    if "tasks" in env:
-        env["tasks"] = tuple(tuple(t) for t in env["tasks"])
-    if "task_jitter" in env:
-        env["task_jitter"] = tuple(env["task_jitter"])
+    """``EnvConfig`` keyword arguments from their JSON form: its lists back to tuples.
+
+    A config written before a field existed simply lacks it (the field's default, off for
+    every randomisation); the start pose's old single numbers become (x, x) ranges."""
+    env = {k: _tuples(v) for k, v in values.items()}
+    for name in ("start_radius", "start_elevation", "start_azimuth"):
+        if isinstance(env.get(name), (int, float)):
+            env[name] = (float(env[name]), float(env[name]))
     return env
 
 
@@ -209,8 +262,31 @@ def _default() -> TrainConfig:
     )
 
 
+def _robust() -> TrainConfig:
+    # Issue 15: every randomisation of randomize.py on, over the ranges a deployed policy
+    # should survive. PPO settings: the default preset's, untuned for this harder task.
+    # The start radius reaches 5 m (plus the 0.2 m deviation per axis, up to 5.35 m), so
+    # the boundary moves from 5 to 6 m: no episode may start out of bounds. The task box
+    # replaces the 9 tasks and their jitter.
+    default = _default()
+    env = dataclasses.replace(
+        default.env,
+        start_radius=(1.5, 5.0), start_elevation=(0.15, 1.2), start_azimuth=(0.0, 2 * math.pi),
+        boundary=6.0, task_jitter=(0.0, 0.0), action_delay=(0, 2),
+        obs_noise_pos=(0.0, 0.05), obs_noise_vel=(0.0, 0.05), mass_scale=(0.8, 1.2),
+        thrust_scale=(0.9, 1.1), wheel_friction=(0.5, 1.0), task_box=((0.0, 0.4), (-1.0, 1.0)),
+        command_change_prob=0.5,
+    )
+    return dataclasses.replace(default, env=env, out="runs/robust")
+
+
 PRESETS = {
     "default": _default(),
     "paper": _paper(),
     "smoke": _smoke(),
+    "robust": _robust(),
 }
+"""Named starting points of ``train.py --preset``: ``default`` (a GPU from scratch),
+``paper`` (the paper's PPO settings), ``smoke`` (a 1.5 min CPU check) and ``robust``
+(issue 15: every randomisation on; the default's PPO settings, untuned for it). Only
+``robust`` randomises anything beyond the default's task jitter."""

@@ -22,6 +22,7 @@ UGV_BODY = "husky"
 UGV_JOINT = "husky_root"
 WHEEL_JOINTS = ("wheel_fl", "wheel_rl", "wheel_fr", "wheel_rr")  # left, left, right, right
 WHEEL_ACTUATORS = ("drive_fl", "drive_rl", "drive_fr", "drive_rr")
+WHEEL_CONTACT_PAIRS = ("floor_wheel_fl", "floor_wheel_rl", "floor_wheel_fr", "floor_wheel_rr")  # tyre-floor
 LEFT_WHEELS = (0, 1)  # positions in WHEEL_ACTUATORS
 RIGHT_WHEELS = (2, 3)
 FLOOR_GEOM = "floor"

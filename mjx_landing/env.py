@@ -8,7 +8,7 @@ from brax.envs import base
 from mujoco import mjx
 
 from mjx_landing import physics as P
-from mjx_landing import rewards
+from mjx_landing import randomize, rewards
 from mjx_landing.config import EnvConfig
 
 OBSERVATION_NAMES = (
@@ -36,31 +36,43 @@ class LandingEnv(base.Env):
     Action (3,) in [-1, 1]: the position offset divided by ``action_limit`` (0.2 m); the
     set-point drone position + offset is held for the policy step (10 controller steps).
 
+    The observation is what the policy sees: with ``obs_noise_pos/vel`` the relative
+    position and velocity carry Gaussian noise (``randomize.observe``), while reward,
+    termination and metrics use the true state.
+
     Episode ends: ``landed`` (inner area touched without a break for ``landing_steps``
     policy steps; the rotors stop), ``collided`` (floor, chassis, or the outer area without
     the inner one), ``out_of_bounds`` (farther than ``boundary``), ``nonfinite`` (the
     physics state broke: the reward is masked and the state rolled back). The time limit
     is a truncation set by Brax's ``EpisodeWrapper``; ``timed_out`` only reports it.
 
-    ``state.info['task']`` (2,) holds the task; ``reset_with_task`` chooses it,
-    ``reset`` draws one of ``config.tasks``.
+    ``state.info``: ``task`` (2,) the command now (what the drive follows and the
+    observation shows; a command change switches it), ``assigned_task`` (2,) the task the
+    episode started with (``FreshStartAutoReset`` keeps it), ``domain`` the episode's
+    ``randomize.Domain`` (start pose, latency, noise, mass, thrust, friction, command
+    change), ``action_buffer`` (K_max + 1, 3) the delay line (only with ``action_delay``),
+    the controller's integrators, contact and step counters, the shaping potential and the
+    key of the next reset. ``reset_with_task`` chooses the task, ``reset`` draws one of
+    ``config.tasks`` (or from ``config.task_box``).
     """
 
     def __init__(self, config: EnvConfig = EnvConfig(), physics: P.Physics | None = None):
+        randomize.check_config(config)
         if config.shaping_discount is None:
             config = dataclasses.replace(config, shaping_discount=PAPER_DISCOUNT)
         self.config = config
         self.physics = physics or P.make_physics(config.control_dt, config.physics_dt)
         self._data0 = mjx.make_data(self.physics.model)
         self._tasks = jnp.asarray(config.tasks, dtype=jnp.float32)  # (T, 2)
-        nominal = jnp.asarray(self.physics.ids.target_in_ugv) + self._data0.qpos[
-            self.physics.ids.ugv_qpos : self.physics.ids.ugv_qpos + 3
-        ]
-        el, az = config.start_elevation, config.start_azimuth
-        direction = jnp.array(
-            [jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az), jnp.sin(el)]
-        )
-        self._nominal_start = nominal + config.start_radius * direction  # (3,)
+        ids = self.physics.ids
+        # Landing-area centre with the UGV at rest at its start: the start pose's origin (3,).
+        self._start_centre = jnp.asarray(ids.target_in_ugv) + self._data0.qpos[ids.ugv_qpos : ids.ugv_qpos + 3]
+        # The lowest pose of the ranges (all of it when they have no width, as by default)
+        # and its start point, computed here once (see randomize.start_position).
+        pose0 = jnp.asarray([config.start_radius[0], config.start_elevation[0], config.start_azimuth[0]])
+        self._start0 = (pose0, randomize.start_point(self._start_centre, pose0))
+        self.nominal_wheel_friction = float(self.physics.model.pair_friction[ids.wheel_pairs[0], 0])
+        """The model's own tyre-floor friction (what ``wheel_friction`` None keeps)."""
 
     # --- Brax Env API --------------------------------------------------------------------
     @property
@@ -90,48 +102,84 @@ class LandingEnv(base.Env):
 
     def reset(self, rng: jax.Array) -> base.State:
         rng, key = jax.random.split(rng)
-        index = jax.random.randint(key, (), 0, self.num_tasks)
-        return self.reset_with_task(rng, self._tasks[index])
+        if self.config.task_box is not None:
+            task = randomize.box_task(key, self.config.task_box)
+        else:
+            task = self._tasks[jax.random.randint(key, (), 0, self.num_tasks)]
+        return self.reset_with_task(rng, task)
 
-    def reset_with_task(self, rng: jax.Array, task: jax.Array) -> base.State:
-        """Starts an episode of ``task`` (2,) with a random start deviation."""
+    def draw_domain(self, rng: jax.Array, task: jax.Array, config: EnvConfig | None = None):
+        """The ``randomize.Domain`` that ``reset_with_task(rng, task)`` draws; ``config``:
+        draw from another config's ranges instead (its randomisations must be on in this
+        env's, e.g. ``randomize.union``)."""
+        _, key = jax.random.split(rng)
+        return randomize.draw(config or self.config, jax.random.fold_in(key, 2), task,
+                              self.nominal_wheel_friction)
+
+    def reset_with_task(self, rng: jax.Array, task: jax.Array, domain=None) -> base.State:
+        """Starts an episode of ``task`` (2,) with the randomisation drawn from ``rng``, or
+        the given ``domain`` (a ``randomize.Domain``).
+
+        Key use: ``rng`` splits into the next reset's key (``info["rng"]``) and ``key``;
+        ``key`` draws the start deviation, ``fold_in(key, 2)`` the domain.
+        """
         rng, key = jax.random.split(rng)
-        start = self.start_position(key)
+        task = jnp.asarray(task, dtype=jnp.float32)
+        if domain is None:
+            domain = randomize.draw(self.config, jax.random.fold_in(key, 2), task,
+                                    self.nominal_wheel_friction)
+        start = randomize.start_position(key, self._start_centre, domain.start_pose,
+                                         self.config.start_deviation, fixed=self._start0)
         q = self.physics.ids.drone_qpos
         data = self._data0.replace(qpos=self._data0.qpos.at[q : q + 3].set(start))
-        obs = self._observation(data, task)
+        true_obs = self._observation(data, task)
         _, phi = rewards.reward_terms(
-            obs[:6], 0.0, 0.0, self.config.reward_k, self.config.r_dock,
+            true_obs[:6], 0.0, 0.0, self.config.reward_k, self.config.r_dock,
             self.config.shaping_discount, self.config.shaping_k,
         )
         zero = jnp.zeros(())
         info = {
-            "task": jnp.asarray(task, dtype=jnp.float32),
+            "task": task,
+            "assigned_task": task,
+            "domain": domain,
             "controller": P.init_controller(),
             "inner_contact_steps": jnp.zeros((), dtype=jnp.int32),
             "policy_step": jnp.zeros((), dtype=jnp.int32),
             "phi": phi,
             "rng": rng,
         }
+        if self.config.action_delay is not None:
+            info["action_buffer"] = jnp.zeros((self.config.action_delay[1] + 1, self.action_size))
         metrics = {name: zero for name in METRICS}
         metrics.update({f"reward/{name}": zero for name in ("field", "dock", "shaping")})
-        return base.State(data, obs, zero, zero, metrics, info)
+        return base.State(data, self._observe(true_obs, domain, 0), zero, zero, metrics, info)
 
-    def start_position(self, key: jax.Array) -> jax.Array:
-        """Nominal start (radius, elevation, azimuth) plus a uniform deviation per axis: (3,)."""
-        dev = self.config.start_deviation
-        return self._nominal_start + jax.random.uniform(key, (3,), minval=-dev, maxval=dev)
+    def episode_physics(self, domain) -> P.Physics:
+        """The physics of an episode with ``domain``: its mass, thrust and friction in the
+        MJX model (``randomize.episode_model``); the controller's gains stay nominal."""
+        if not randomize.changes_model(self.config):
+            return self.physics
+        model = randomize.episode_model(self.physics.model, domain, self.physics.ids, self.config)
+        return dataclasses.replace(self.physics, model=model)
 
     def step(self, state: base.State, action: jax.Array) -> base.State:
         cfg = self.config
+        info = dict(state.info)
+        domain = info["domain"]
+        if cfg.action_delay is not None:  # the policy's output joins the line; an older one acts
+            info["action_buffer"] = randomize.push(info["action_buffer"], action)
+            action = randomize.delayed(info["action_buffer"], domain.action_delay)
         offset = jnp.clip(action, -1.0, 1.0) * cfg.action_limit
         drone_pos, *_ = P.drone_pose(self.physics, state.pipeline_state)
         setpoint = drone_pos + offset
-        task = state.info["task"]
+        task = info["task"]
+        if cfg.command_change_prob > 0:  # from policy step change_step on, the new command
+            task = jnp.where(info["policy_step"] >= domain.change_step, domain.change_task, task)
+        physics = self.episode_physics(domain)
 
         def control(carry, _):
             data, ctrl, contact_steps = carry
-            data, ctrl, touched = P.control_step(self.physics, data, ctrl, setpoint, task)
+            data, ctrl, touched = P.control_step(physics, data, ctrl, setpoint, task)
             inner, outer, chassis, floor = touched
             contact_steps = jnp.where(inner, contact_steps + 1, 0)
             collided = floor | chassis | (outer & ~inner)
@@ -142,26 +190,29 @@ class LandingEnv(base.Env):
             control, carry, None, length=cfg.control_steps
         )
         finite = P.is_finite(data)
-        obs = self._observation(data, task)
-        finite &= jnp.all(jnp.isfinite(obs))
+        true_obs = self._observation(data, task)
+        finite &= jnp.all(jnp.isfinite(true_obs))
         # Roll a broken step back: physics, observation and controller integrators keep the
         # last finite values (the episode ends below), so no NaN reaches PPO or the metrics.
+        # (With observation noise the kept "true" observation is the last noisy one; every
+        # quantity read from it below is masked by ``finite``.)
         keep = lambda new, old: jnp.where(finite, new, old)
         data = jax.tree.map(keep, data, state.pipeline_state)
         ctrl = jax.tree.map(keep, ctrl, state.info["controller"])
         contact_steps = keep(contact_steps, state.info["inner_contact_steps"])
-        obs = keep(obs, state.obs)
+        true_obs = keep(true_obs, state.obs)
+        policy_step = state.info["policy_step"] + 1
+        obs = keep(self._observe(true_obs, domain, policy_step), state.obs)
 
         collided = jnp.any(collided) & finite
         landed = (jnp.max(contact_hist) >= cfg.landing_steps * cfg.control_steps) & ~collided & finite
-        rel_pos = obs[:3]  # landing-area centre minus drone, of the (kept) state
+        rel_pos = true_obs[:3]  # landing-area centre minus drone, of the (kept) state
         distance = jnp.linalg.norm(rel_pos)
         out_of_bounds = (distance > cfg.boundary) & ~collided & ~landed & finite
         terminated = landed | collided | out_of_bounds | ~finite
-        policy_step = state.info["policy_step"] + 1
 
         terms, phi = rewards.reward_terms(
-            obs[:6], landed.astype(jnp.float32), state.info["phi"], cfg.reward_k, cfg.r_dock,
+            true_obs[:6], landed.astype(jnp.float32), state.info["phi"], cfg.reward_k, cfg.r_dock,
             cfg.shaping_discount, cfg.shaping_k,
         )
         terms = {k: jnp.where(finite, v, 0.0) for k, v in terms.items()}
@@ -179,13 +230,13 @@ class LandingEnv(base.Env):
             "touchdown_offset": jnp.where(landed, jnp.linalg.norm(rel_pos[:2]), 0.0),
             **{f"reward/{k}": v for k, v in terms.items()},
         }
-        info = {
-            **state.info,
+        info.update({
+            "task": task,
             "controller": ctrl,
             "inner_contact_steps": contact_steps,
             "policy_step": policy_step,
             "phi": jnp.where(finite, phi, state.info["phi"]),
-        }
+        })
         return state.replace(
             pipeline_state=data, obs=obs, reward=reward, done=f32(terminated),
             metrics=metrics, info=info,
@@ -193,6 +244,13 @@ class LandingEnv(base.Env):
 
     # --- Observation ------------------------------------------------------------------------
     def _observation(self, data: mjx.Data, task: jax.Array) -> jax.Array:
+        """The true observation (8,) of ``data`` under command ``task``."""
         target_pos, target_vel = P.landing_target(self.physics, data)
         drone_pos, _, drone_vel, _ = P.drone_pose(self.physics, data)
         return jnp.concatenate([target_pos - drone_pos, target_vel - drone_vel, task])
+
+    def _observe(self, true_obs: jax.Array, domain, step) -> jax.Array:
+        """What the policy sees at policy ``step``: ``true_obs``, noisy if configured."""
+        if self.config.obs_noise_pos is None and self.config.obs_noise_vel is None:
+            return true_obs
+        return randomize.observe(true_obs, domain, step)

@@ -4,7 +4,13 @@
 ``cfg.episodes`` episodes with random start deviations, all environments in one batch.
 It answers the next questions too: a (speed, turn rate) grid with a success heatmap
 (``--grid``), other start poses (``--start-radius/-elevation/-azimuth``), action latency
-(``--action-delay``), observation noise (``--obs-noise``) and a video (``--video``).
+(``--action-delay``), observation noise (``--obs-noise``), a video (``--video``) and a
+whole suite of conditions (``--suite robust``, ``mjx_landing/suite.py``).
+
+The episodes run under nominal conditions -- the policy's own environment config with
+every randomisation off and the paper's start pose (``randomize.nominal``), whatever the
+policy was trained with -- and the flags switch single randomisations on through the same
+``EnvConfig`` fields the training environment uses: one implementation of each.
 """
 
 import dataclasses
@@ -21,7 +27,7 @@ import numpy as np
 
 from mjx_landing import constants as C
 from mjx_landing import physics as P
-from mjx_landing import compat, export, inference
+from mjx_landing import compat, export, inference, randomize
 from mjx_landing.config import EnvConfig, env_kwargs_from_json
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
@@ -32,10 +38,20 @@ class EvalConfig:
 
     policy: str = "policies/landing.npz"
     """Path of the policy.npz to evaluate."""
-    episodes: int = 32
-    """Episodes per task, each with its own random start deviation."""
+    episodes: int | None = None
+    """Episodes per task, each with its own random start deviation (default 32; with
+    --suite, the suite's: robust 32, robust-ci 8)."""
     tasks: str | None = None
-    """Tasks as "v,w;v,w" (m/s, rad/s); default: the 9 training tasks and the unseen one."""
+    """Tasks as "v,w;v,w" (m/s, rad/s); default: the 9 training tasks and the unseen one
+    (with --suite: the suite's tasks for every condition but the task grid)."""
+    suite: str | None = None
+    """Run a suite of conditions, a table row each, instead of one: "robust" (issue 15:
+    nominal, wide start poses, delay 1 and 2, noise 0.05, mass 0.8 and 1.2, thrust 0.9 and
+    1.1, friction 0.5, a command change, a grid over the task box; sized for a GPU) or
+    "robust-ci" (the same conditions on 3 tasks, 8 episodes, a 3 x 3 grid: what CI runs on
+    a CPU). --json writes every condition's per-task rows, --plots a summary PNG."""
+    conditions: str | None = None
+    """With --suite: the conditions to run, comma-separated (default: all of the suite's)."""
     seed: int = 0
     """PRNG seed of the start deviations."""
     json: str | None = None
@@ -47,7 +63,8 @@ class EvalConfig:
     grid: str | None = None
     """Evaluate a grid of tasks instead of --tasks: "V0:V1:N,W0:W1:M" is N speeds from V0 to
     V1 m/s by M turn rates from W0 to W1 rad/s; "default" is 0:0.4:9,-1:1:9 (training covers
-    0.1-0.3 m/s, +-0.785 rad/s). Writes a success heatmap and its data (--grid-out)."""
+    0.1-0.3 m/s, +-0.785 rad/s). Writes a success heatmap and its data (--grid-out). With
+    --suite: the grid of its task-grid condition."""
     grid_out: str = "success_grid"
     """Path prefix of the --grid results: PREFIX.png (heatmap) and PREFIX.json."""
     start_radius: str | None = None
@@ -59,10 +76,11 @@ class EvalConfig:
     """Start azimuth from +x, rad: "A" or a uniform range "A0:A1" (default: training's)."""
     action_delay: int = 0
     """Latency K in policy steps: the action applied at step t is the one the policy computed
-    at step t-K; before that, zero offsets (hold position)."""
+    at step t-K; before that, zero offsets (hold position). (EnvConfig.action_delay (K, K).)"""
     obs_noise: float = 0.0
     """Standard deviation of Gaussian noise on the relative position (m) and velocity (m/s)
-    observations, drawn anew every policy step; the task command stays exact."""
+    observations, drawn anew every policy step; the task command stays exact.
+    (EnvConfig.obs_noise_pos and obs_noise_vel (SIGMA, SIGMA).)"""
     video: str | None = None
     """Render the first episode of each task into this MP4 (camera 'follow', tracking the
     UGV). MUJOCO_GL picks the OpenGL backend; unset: egl on a GPU machine, osmesa on a CPU."""
@@ -125,10 +143,10 @@ def parse_grid(text: str) -> tuple[list[float], list[float]]:
     return out[0], out[1]
 
 
-def parse_range(text: str | None, flag: str, default: float) -> tuple[float, float]:
-    """ "X" -> (X, X); "X0:X1" -> (X0, X1); None -> (default, default)."""
+def parse_range(text: str | None, flag: str, default: tuple[float, float]) -> tuple[float, float]:
+    """ "X" -> (X, X); "X0:X1" -> (X0, X1); None -> ``default`` (low, high)."""
     if text is None:
-        return (float(default), float(default))
+        return tuple(float(x) for x in default)
     parts = text.split(":")
     try:
         values = [float(x) for x in parts]
@@ -140,36 +158,6 @@ def parse_range(text: str | None, flag: str, default: float) -> tuple[float, flo
     if lo > hi:
         raise EvalInputError(f"{flag} {text!r}: the range's low end is above its high end")
     return (lo, hi)
-
-
-def _direction(elevation, azimuth):
-    return jnp.stack([jnp.cos(elevation) * jnp.cos(azimuth), jnp.cos(elevation) * jnp.sin(azimuth),
-                      jnp.sin(elevation)])
-
-
-class StartRangeEnv(LandingEnv):
-    """LandingEnv whose start radius, elevation and azimuth are drawn uniformly from ranges
-    per episode (then the start deviation is added, as in training)."""
-
-    def __init__(self, config: EnvConfig, radius, elevation, azimuth):
-        super().__init__(config)
-        c = self.config
-        self._centre = self._nominal_start - c.start_radius * _direction(c.start_elevation, c.start_azimuth)
-        self._ranges = jnp.asarray([radius, elevation, azimuth], dtype=jnp.float32)  # (3, 2)
-
-    def start_position(self, key: jax.Array) -> jax.Array:
-        key_pose, key_dev = jax.random.split(key)
-        r, el, az = jax.random.uniform(key_pose, (3,), minval=self._ranges[:, 0], maxval=self._ranges[:, 1])
-        dev = self.config.start_deviation
-        return self._centre + r * _direction(el, az) + jax.random.uniform(key_dev, (3,), minval=-dev, maxval=dev)
-
-
-def delayed(buffer, computed, delay):
-    """One step of the action-delay line: pushes ``computed`` (A,) into ``buffer``
-    (K_max + 1, A; the last row is the newest) and returns (the action computed ``delay``
-    steps ago -- zeros before any was -- and the new buffer). ``delay`` <= K_max may be traced."""
-    buffer = jnp.concatenate([buffer[1:], computed[None]])
-    return buffer[buffer.shape[0] - 1 - delay], buffer
 
 
 def jax_policy(policy: inference.NumpyPolicy):
@@ -197,32 +185,27 @@ def env_config_of(policy: inference.NumpyPolicy) -> EnvConfig:
     return EnvConfig(**env_kwargs_from_json({k: v for k, v in stored.items() if k in fields}))
 
 
-def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_delay: int = 0,
-            record_qpos: bool = False):
+def rollout(env: LandingEnv, act, tasks, keys, domains=None, record_qpos: bool = False):
     """Runs one episode per (task, key) to its end; returns (drone0, records, qpos0).
 
-    tasks (B, 2), keys (B, key); ``delays`` (B,) int policy steps of action latency (each
-    <= the static ``max_delay``; default 0) and ``noise`` (B,) observation-noise standard
-    deviations (default 0). Records have a leading time axis (T, B, ...): ``policy_action``
-    is what the policy computed from the (noisy) observation, ``action`` what was applied;
-    ``qpos`` (the full state after each step) only with ``record_qpos``. drone0 (B, 3) and
-    qpos0 (B, nq) are the start states.
+    tasks (B, 2), keys (B, key); ``domains``: a batched ``randomize.Domain`` (B, ...) to
+    run the episodes with, or None: each drawn by ``env.reset_with_task`` from the key.
+    Records have a leading time axis (T, B, ...): ``policy_action`` is what the policy
+    computed from its (possibly noisy) observation, ``action`` what was applied (the
+    delay line's output), ``command`` the UGV's command; ``qpos`` (the full state after
+    each step) only with ``record_qpos``. drone0 (B, 3) and qpos0 (B, nq) are the start
+    states.
     """
-    batch = tasks.shape[0]
-    delays = jnp.zeros((batch,), jnp.int32) if delays is None else jnp.asarray(delays, jnp.int32)
-    noise = jnp.zeros((batch,), jnp.float32) if noise is None else jnp.asarray(noise, jnp.float32)
-
-    def one(task, key, delay, sigma):
-        state = env.reset_with_task(key, task)
-        buffer = jnp.zeros((max_delay + 1, env.action_size))
+    def one(task, key, domain):
+        state = env.reset_with_task(key, task, domain)
 
         def step(carry, _):
-            state, done, buffer, key = carry
-            key, key_noise = jax.random.split(key)
-            obs = state.obs.at[:6].add(sigma * jax.random.normal(key_noise, (6,)))
-            computed = act(obs)
-            action, buffer = delayed(buffer, computed, delay)
-            nxt = env.step(state, action)
+            state, done = carry
+            computed = act(state.obs)
+            nxt = env.step(state, computed)
+            action = computed
+            if "action_buffer" in nxt.info:
+                action = randomize.delayed(nxt.info["action_buffer"], nxt.info["domain"].action_delay)
             nxt = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, nxt)
             data = nxt.pipeline_state
             drone, *_ = P.drone_pose(env.physics, data)
@@ -240,45 +223,59 @@ def rollout(env: LandingEnv, act, tasks, keys, delays=None, noise=None, max_dela
                 "reward": jnp.where(done, 0.0, nxt.reward),
                 "policy_action": computed,
                 "action": action,
+                "command": nxt.info["task"],
             }
             if record_qpos:
                 record["qpos"] = data.qpos
-            return (nxt, done | (nxt.done > 0), buffer, key), record
+            return (nxt, done | (nxt.done > 0)), record
 
         drone0, *_ = P.drone_pose(env.physics, state.pipeline_state)
-        carry = (state, jnp.array(False), buffer, jax.random.fold_in(key, 1))
-        _, records = jax.lax.scan(step, carry, None, length=env.config.episode_length)
+        _, records = jax.lax.scan(step, (state, jnp.array(False)), None, length=env.config.episode_length)
         return drone0, records, state.pipeline_state.qpos
 
-    drone0, records, qpos0 = jax.vmap(one)(tasks, keys, delays, noise)
+    if domains is None:
+        drone0, records, qpos0 = jax.vmap(lambda t, k: one(t, k, None))(tasks, keys)
+    else:
+        drone0, records, qpos0 = jax.vmap(one)(tasks, keys, domains)
     return drone0, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records), qpos0
 
 
-def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, max_delay: int = 0,
-                    record_qpos: bool = False, chunk: int | None = None, on_chunk=None):
-    """The jitted ``rollout`` of ``policy`` in ``env``: (tasks, keys, delays, noise) ->
+def draw_domains(env: LandingEnv, tasks, keys, config: EnvConfig | None = None):
+    """The batched ``randomize.Domain`` that ``env.reset_with_task`` draws for each (task,
+    key) (B, ...); ``config``: draw from that config's ranges (see ``env.draw_domain``)."""
+    return jax.jit(jax.vmap(lambda k, t: env.draw_domain(k, t, config)))(keys, tasks)
+
+
+def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, record_qpos: bool = False,
+                    chunk: int | None = None, on_chunk=None):
+    """The jitted ``rollout`` of ``policy`` in ``env``: (tasks, keys, domains=None) ->
     (drone0, records, qpos0), at full float32 matmul precision (as the numpy policy).
 
+    The domains are drawn beforehand when not given (``draw_domains``), so the rollout's
+    program depends on which randomisations ``env`` has, not on their ranges: every
+    condition of a suite, and every draw, runs in the same one.
     ``chunk``: run at most this many episodes at once (the last chunk padded, so one
     program serves all) and join the results; None: the whole batch at once.
     ``on_chunk(done, total)``: called once each chunk has finished (episodes so far, all).
     """
-    run = jax.jit(lambda t, k, d, s: rollout(env, jax_policy(policy), t, k, d, s,
-                                             max_delay=max_delay, record_qpos=record_qpos))
+    run = jax.jit(lambda t, k, d: rollout(env, jax_policy(policy), t, k, d, record_qpos=record_qpos))
 
     def whole(*inputs):
         with jax.default_matmul_precision("highest"):
             return run(*inputs)
 
-    def call(tasks, keys, delays, noise):
+    def call(tasks, keys, domains=None):
+        if domains is None:
+            domains = draw_domains(env, tasks, keys)
         n = tasks.shape[0]
         if chunk is None or n <= chunk:
-            return whole(tasks, keys, delays, noise)
+            return whole(tasks, keys, domains)
         pad = -n % chunk
-        inputs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in (tasks, keys, delays, noise)]
+        padded = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
+        inputs = jax.tree.map(padded, (tasks, keys, domains))
         parts = []
         for i in range(0, n + pad, chunk):
-            parts.append(whole(*(x[i:i + chunk] for x in inputs)))
+            parts.append(whole(*jax.tree.map(lambda x: x[i:i + chunk], inputs)))
             if on_chunk is not None:
                 jax.block_until_ready(parts[-1])
                 on_chunk(min(i + chunk, n), n)
@@ -448,15 +445,24 @@ def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, u
     return path
 
 
+def enable_compile_cache(path: str) -> None:
+    """As ``training.enable_compile_cache``, without importing Brax's trainer."""
+    if path:
+        jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(path).expanduser()))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def _write_json(path: pathlib.Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     export.atomic_write(path, lambda f: f.write(json.dumps(payload, indent=2).encode()))
 
 
-def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
-    """Loads the policy, runs every task, prints the table; writes JSON, plots, the grid
-    heatmap and the video if asked."""
-    if cfg.episodes <= 0:
+DEFAULT_EPISODES = 32
+
+
+def check_flags(cfg: EvalConfig) -> None:
+    """EvalInputError for flag values no evaluation can run with (before anything loads)."""
+    if cfg.episodes is not None and cfg.episodes <= 0:
         raise EvalInputError(f"--episodes must be positive, got {cfg.episodes}")
     if cfg.action_delay < 0:
         raise EvalInputError(f"--action-delay must be 0 or more policy steps, got {cfg.action_delay}")
@@ -466,35 +472,71 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
         raise EvalInputError(f"--episode-length must be positive, got {cfg.episode_length}")
     if cfg.video and (cfg.video_width < 16 or cfg.video_height < 16 or cfg.video_width % 2 or cfg.video_height % 2):
         raise EvalInputError("--video-width and --video-height must be even and at least 16 pixels")
-    if cfg.grid is not None and cfg.tasks is not None:
+    if cfg.grid is not None and cfg.tasks is not None and cfg.suite is None:
         raise EvalInputError("--grid and --tasks exclude each other")
+    if cfg.conditions is not None and cfg.suite is None:
+        raise EvalInputError("--conditions selects conditions of a --suite: give --suite too")
+
+
+def nominal_env_config(cfg: EvalConfig, policy: inference.NumpyPolicy) -> EnvConfig:
+    """The policy's environment under nominal conditions (``randomize.nominal``), with
+    ``--episode-length`` if given."""
+    env_cfg = randomize.nominal(env_config_of(policy))
+    if cfg.episode_length is not None:
+        env_cfg = dataclasses.replace(env_cfg, episode_length=cfg.episode_length)
+    return env_cfg
+
+
+def flag_overrides(cfg: EvalConfig, env_cfg: EnvConfig) -> dict:
+    """The EnvConfig fields the single-condition flags set: start ranges, latency, noise."""
+    out = {}
+    for name in ("start_radius", "start_elevation", "start_azimuth"):
+        text = getattr(cfg, name)
+        if text is not None:
+            out[name] = parse_range(text, f"--{name.replace('_', '-')}", getattr(env_cfg, name))
+    if cfg.action_delay:
+        out["action_delay"] = (cfg.action_delay, cfg.action_delay)
+    if cfg.obs_noise:
+        out["obs_noise_pos"] = out["obs_noise_vel"] = (cfg.obs_noise, cfg.obs_noise)
+    return out
+
+
+def configured(env_cfg: EnvConfig, overrides: dict) -> EnvConfig:
+    """``env_cfg`` with ``overrides``; EvalInputError (one line) for ranges it cannot draw."""
+    out = dataclasses.replace(env_cfg, **overrides)
+    try:
+        randomize.check_config(out)
+    except ValueError as e:
+        raise EvalInputError(str(e)) from None
+    return out
+
+
+def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
+    """Loads the policy, runs every task, prints the table; writes JSON, plots, the grid
+    heatmap and the video if asked. With ``cfg.suite``: ``suite.run`` (a list of
+    conditions instead of per-task rows)."""
+    check_flags(cfg)
+    if cfg.suite is not None:
+        from mjx_landing import suite
+
+        return suite.run(cfg, stream)
+    cfg = dataclasses.replace(cfg, episodes=cfg.episodes or DEFAULT_EPISODES)
     if cfg.grid is not None:
         speeds, turn_rates = parse_grid(cfg.grid)
         tasks = [(v, w) for v in speeds for w in turn_rates]
     else:
         tasks = parse_tasks(cfg.tasks)
     policy = inference.load_policy(cfg.policy, expected_observation_size=len(OBSERVATION_NAMES))
-    env_cfg = env_config_of(policy)
-    if cfg.episode_length is not None:
-        env_cfg = dataclasses.replace(env_cfg, episode_length=cfg.episode_length)
-    ranges = [parse_range(cfg.start_radius, "--start-radius", env_cfg.start_radius),
-              parse_range(cfg.start_elevation, "--start-elevation", env_cfg.start_elevation),
-              parse_range(cfg.start_azimuth, "--start-azimuth", env_cfg.start_azimuth)]
-    if ranges[0][0] <= 0:
-        raise EvalInputError("--start-radius must be positive")
-    if not all(-math.pi / 2 <= e <= math.pi / 2 for e in ranges[1]):
-        raise EvalInputError("--start-elevation must lie within [-pi/2, pi/2] rad")
-    custom_start = any(x is not None for x in (cfg.start_radius, cfg.start_elevation, cfg.start_azimuth))
-    env = StartRangeEnv(env_cfg, *ranges) if custom_start else LandingEnv(env_cfg)
+    env_cfg = nominal_env_config(cfg, policy)
+    env_cfg = configured(env_cfg, flag_overrides(cfg, env_cfg))
+    env = LandingEnv(env_cfg)
     task_arr = jnp.repeat(jnp.asarray(tasks, dtype=jnp.float32), cfg.episodes, axis=0)
     n = task_arr.shape[0]
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), n)
-    delays = jnp.full((n,), cfg.action_delay, jnp.int32)
-    noise = jnp.full((n,), cfg.obs_noise, jnp.float32)
     conditions = {
         "episode_length": env_cfg.episode_length,
-        "start_radius_m": list(ranges[0]), "start_elevation_rad": list(ranges[1]),
-        "start_azimuth_rad": list(ranges[2]), "start_deviation_m": env_cfg.start_deviation,
+        "start_radius_m": list(env_cfg.start_radius), "start_elevation_rad": list(env_cfg.start_elevation),
+        "start_azimuth_rad": list(env_cfg.start_azimuth), "start_deviation_m": env_cfg.start_deviation,
         "action_delay_steps": cfg.action_delay, "obs_noise_std": cfg.obs_noise,
     }
     print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
@@ -504,12 +546,10 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     if chunk:
         print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time (larger "
               "batches can deadlock its LAPACK; see the README's troubleshooting)", file=stream, flush=True)
-    if cfg.compile_cache:  # as training.enable_compile_cache, without importing Brax's trainer
-        jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(cfg.compile_cache).expanduser()))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    run = make_rollout_fn(env, policy, cfg.action_delay, record_qpos=bool(cfg.video), chunk=chunk,
+    enable_compile_cache(cfg.compile_cache)
+    run = make_rollout_fn(env, policy, record_qpos=bool(cfg.video), chunk=chunk,
                           on_chunk=ChunkProgress(stream, chunk) if chunk else None)
-    drone0, records, qpos0 = run(task_arr, keys, delays, noise)
+    drone0, records, qpos0 = run(task_arr, keys)
     records = jax.tree.map(np.asarray, records)
     rows = summarise(tasks, records, cfg.episodes)
     print(format_table(rows), file=stream, flush=True)

@@ -12,12 +12,14 @@ from mjx_landing import constants as C
 class SceneIds:
     """Static indices into the model's arrays, all looked up by name."""
 
+    drone_body: int  # body id of the drone (its mass and inertia)
     drone_qpos: int  # first qpos of the drone's free joint (3 position + 4 quaternion)
     drone_qvel: int  # first qvel of the drone's free joint (3 linear world + 3 angular body)
     ugv_qpos: int  # first qpos of the UGV chassis' free joint
     ugv_qvel: int  # first qvel of the UGV chassis' free joint
     rotor_actuators: tuple[int, ...]  # (4,) actuator ids, rotor order of constants
     wheel_actuators: tuple[int, ...]  # (4,) actuator ids: fl, rl, fr, rr
+    wheel_pairs: tuple[int, ...]  # (4,) contact-pair ids of the tyres on the floor: fl, rl, fr, rr
     touch_sensors: dict[str, tuple[int, ...]]  # category -> sensordata addresses
     target_in_ugv: tuple[float, float, float]  # landing-target site in the chassis frame, m
 
@@ -47,12 +49,14 @@ def scene_ids(model: mujoco.MjModel) -> SceneIds:
     if model.body(int(site.bodyid[0])).name != C.UGV_BODY:
         raise ValueError(f"site {C.LANDING_SITE!r} must belong to body {C.UGV_BODY!r}")
     return SceneIds(
+        drone_body=int(model.body(C.DRONE_BODY).id),
         drone_qpos=drone_qpos,
         drone_qvel=drone_qvel,
         ugv_qpos=ugv_qpos,
         ugv_qvel=ugv_qvel,
         rotor_actuators=tuple(model.actuator(n).id for n in C.ROTOR_ACTUATORS),
         wheel_actuators=tuple(model.actuator(n).id for n in C.WHEEL_ACTUATORS),
+        wheel_pairs=tuple(int(model.pair(n).id) for n in C.WHEEL_CONTACT_PAIRS),
         touch_sensors=touch,
         target_in_ugv=tuple(float(x) for x in np.asarray(site.pos)),
     )

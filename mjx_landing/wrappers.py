@@ -2,15 +2,23 @@
 
 - ``BalancedTaskVmap``: vectorises the env; environment ``i`` of the global batch (across
   devices and hosts) gets task ``i mod T``, so every task has floor(N/T) or ceil(N/T) of
-  the N environments, perturbed by the config's ``task_jitter``.
+  the N environments, perturbed by the config's ``task_jitter``. With a ``task_box``
+  (``--preset robust``) every environment draws its task from the box instead.
 - ``FreshStartAutoReset``: like Brax's ``AutoResetWrapper`` but a finished episode starts
-  again from a newly drawn start pose, keeping its environment's task.
+  again from a newly drawn start pose and randomisation (``randomize.Domain``), keeping
+  its environment's task (the one it was assigned, not a command change's) -- or, with a
+  ``task_box``, drawing a new one from it.
+
+Everything lives in ``state.info``, so any trainer of the Brax Env API (``reset(rng)``,
+``step(state, action)``) under ``jit``/``vmap``/``pmap`` gets the randomisation.
 """
 
 import jax
 import jax.numpy as jnp
 from brax.envs import base
 from brax.envs.wrappers import training as brax_training
+
+from mjx_landing import randomize
 
 PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
 
@@ -39,23 +47,34 @@ def jittered_tasks(rng: jax.Array, tasks: jax.Array, jitter) -> jax.Array:
     return tasks + half * draw  # (N, 2)
 
 
+def episode_tasks(env, rng: jax.Array, assigned: jax.Array) -> jax.Array:
+    """The tasks (N, 2) of the episodes that start with keys ``rng`` (N, key): the
+    environments' ``assigned`` tasks (N, 2), or fresh draws from ``env.config.task_box``."""
+    box = env.config.task_box
+    if box is None:
+        return assigned
+    # fold_in(k, 3): a stream of its own, apart from reset_with_task's split and the jitter.
+    return jax.vmap(lambda k: randomize.box_task(jax.random.fold_in(k, 3), box))(rng)
+
+
 class BalancedTaskVmap(base.Wrapper):
     """Vectorises ``LandingEnv`` over a batch of keys with tasks assigned round-robin,
-    each perturbed once by ``config.task_jitter``."""
+    each perturbed once by ``config.task_jitter`` (or drawn from ``config.task_box``)."""
 
     def reset(self, rng: jax.Array) -> base.State:
         n = rng.shape[0]
         env = self.env.unwrapped
         index = balanced_task_indices(n, env.num_tasks, _batch_offset(n))
         tasks = jittered_tasks(rng, env.task(index), env.config.task_jitter)  # (N, 2)
-        return jax.vmap(env.reset_with_task)(rng, tasks)
+        return jax.vmap(env.reset_with_task)(rng, episode_tasks(env, rng, tasks))
 
     def step(self, state: base.State, action: jax.Array) -> base.State:
         return jax.vmap(self.env.step)(state, action)
 
 
 class FreshStartAutoReset(base.Wrapper):
-    """Resets finished environments with a new random start pose and the same task."""
+    """Resets finished environments with a new random start pose and randomisation, and the
+    same assigned task (or one newly drawn from the task box)."""
 
     def step(self, state: base.State, action: jax.Array) -> base.State:
         if "steps" in state.info:
@@ -64,7 +83,9 @@ class FreshStartAutoReset(base.Wrapper):
         state = self.env.step(state, action)
 
         keys = jax.vmap(jax.random.split)(state.info["rng"])  # (N, 2, key)
-        fresh = jax.vmap(self.env.unwrapped.reset_with_task)(keys[:, 1], state.info["task"])
+        env = self.env.unwrapped
+        tasks = episode_tasks(env, keys[:, 1], state.info["assigned_task"])  # (N, 2)
+        fresh = jax.vmap(env.reset_with_task)(keys[:, 1], tasks)
 
         def where_done(new, old):
             done = jnp.reshape(state.done, state.done.shape + (1,) * (old.ndim - 1))

@@ -28,7 +28,7 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import checkpoint as ppo_checkpoint
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import cli, evaluation, inference, training, video
+from mjx_landing import cli, evaluation, inference, randomize, training, video
 from mjx_landing.config import train_config_from_dict
 
 from smoke_runs import (  # tests/ is on sys.path
@@ -170,8 +170,8 @@ def test_delay_line_hands_out_each_action_k_steps_late():
     for k in range(4):
         buf = buffer
         for t in range(6):
-            action, buf = evaluation.delayed(buf, jnp.full((3,), t + 1.0), k)
-            out[k].append(float(action[0]))
+            buf = randomize.push(buf, jnp.full((3,), t + 1.0))
+            out[k].append(float(randomize.delayed(buf, k)[0]))
     for k in range(4):
         assert out[k] == [0.0] * k + [t + 1.0 for t in range(6 - k)]
 
@@ -179,16 +179,20 @@ def test_delay_line_hands_out_each_action_k_steps_late():
 def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
     """Three episodes of one task from one start: plain, 2 steps of delay, noise 0.3."""
     policy = inference.load_policy(eval_run["policy"])
-    env_cfg = evaluation.env_config_of(policy)
-    env = evaluation.LandingEnv(dataclasses.replace(env_cfg, episode_length=EVAL_LENGTH))
-    # the eval subprocess's program (same env, policy, batch, delay capacity): a cache hit
-    run = evaluation.make_rollout_fn(env, policy, max_delay=EVAL_DELAY, record_qpos=True)
+    # the eval subprocess's environment (eval.py --action-delay 2 --obs-noise 0.05), so the
+    # same program: a cache hit; the domains handed in set each episode's delay and noise
+    cfg = evaluation.EvalConfig(policy=str(eval_run["policy"]), episode_length=EVAL_LENGTH,
+                                action_delay=EVAL_DELAY, obs_noise=EVAL_NOISE)
+    env_cfg = evaluation.nominal_env_config(cfg, policy)
+    env = evaluation.LandingEnv(evaluation.configured(env_cfg, evaluation.flag_overrides(cfg, env_cfg)))
+    run = evaluation.make_rollout_fn(env, policy, record_qpos=True)
     n = 4 * EVAL_EPISODES
     tasks = jnp.tile(jnp.array([[0.2, 0.5]], jnp.float32), (n, 1))
     keys = jnp.stack([jax.random.PRNGKey(7)] * n)
-    delays = jnp.array([0, EVAL_DELAY] + [0] * (n - 2), jnp.int32)
-    noise = jnp.array([0.0, 0.0, 0.3] + [0.0] * (n - 3), jnp.float32)
-    drone0, rec, _ = jax.tree.map(np.asarray, run(tasks, keys, delays, noise))
+    domains = evaluation.draw_domains(env, tasks, keys).replace(
+        action_delay=jnp.array([0, EVAL_DELAY] + [0] * (n - 2), jnp.int32),
+        obs_noise=jnp.array([[0.0, 0.0], [0.0, 0.0], [0.3, 0.3]] + [[0.0, 0.0]] * (n - 3), jnp.float32))
+    drone0, rec, _ = jax.tree.map(np.asarray, run(tasks, keys, domains))
     computed, applied, drone = rec["policy_action"], rec["action"], rec["drone"]
     np.testing.assert_array_equal(drone0[0], drone0[1])
     np.testing.assert_array_equal(applied[:, 0], computed[:, 0])  # no delay: as computed
@@ -208,13 +212,12 @@ def test_chunked_rollout_equals_the_whole_batch(eval_run):
     n = 4 * EVAL_EPISODES
     tasks = jnp.tile(jnp.array([[0.2, 0.5], [0.3, -0.7]], jnp.float32), (n // 2, 1))
     keys = jax.random.split(jax.random.PRNGKey(11), n)
-    delays, noise = jnp.zeros((n,), jnp.int32), jnp.zeros((n,), jnp.float32)
-    whole = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy)(tasks, keys, delays, noise))
+    whole = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy)(tasks, keys))
     chunk = n // 2 - 1  # leaves a padded last chunk
     progress = []
     parts = jax.tree.map(np.asarray, evaluation.make_rollout_fn(
         env, policy, chunk=chunk, on_chunk=lambda done, total: progress.append((done, total)))(
-        tasks, keys, delays, noise))
+        tasks, keys))
     assert progress == [(chunk, n), (2 * chunk, n), (n, n)]
     assert parts[1]["drone"].shape == whole[1]["drone"].shape == (EVAL_LENGTH, n, 3)
     # float32 rounding differs between batch shapes (6e-6 m seen after 6 steps); a chunk
