@@ -12,7 +12,7 @@ import sys
 
 import tyro
 
-from mjx_landing.config import PRESETS, TrainConfig, train_config_from_dict
+from mjx_landing.config import PRESETS, TrainConfig, check_ranges, train_config_from_dict
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes, tyro.conf.FlagConversionOff)
 INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT), as shells report it
@@ -163,7 +163,12 @@ def parse_train_args(argv) -> TrainConfig:
         f"--preset {{{','.join(PRESETS)}}}  preset whose values the flags below default to "
         f"(now: {preset}); with --resume RUN_DIR they default to RUN_DIR/config.json"
     )
-    return parse(TrainConfig, rest, "train.py", default=default, description=description)
+    cfg = parse(TrainConfig, rest, "train.py", default=default, description=description)
+    try:
+        check_ranges(cfg.env)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    return cfg
 
 
 def _resumed_defaults(run_dir: str) -> TrainConfig:

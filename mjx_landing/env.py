@@ -9,7 +9,7 @@ from mujoco import mjx
 
 from mjx_landing import physics as P
 from mjx_landing import randomize, rewards
-from mjx_landing.config import EnvConfig
+from mjx_landing.config import EnvConfig, check_ranges
 
 OBSERVATION_NAMES = (
     "rel_pos_x", "rel_pos_y", "rel_pos_z", "rel_vel_x", "rel_vel_y", "rel_vel_z",
@@ -57,7 +57,7 @@ class LandingEnv(base.Env):
     """
 
     def __init__(self, config: EnvConfig = EnvConfig(), physics: P.Physics | None = None):
-        randomize.check_config(config)
+        check_ranges(config)
         if config.shaping_discount is None:
             config = dataclasses.replace(config, shaping_discount=PAPER_DISCOUNT)
         self.config = config

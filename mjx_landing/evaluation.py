@@ -28,7 +28,7 @@ import numpy as np
 from mjx_landing import constants as C
 from mjx_landing import physics as P
 from mjx_landing import compat, export, inference, randomize
-from mjx_landing.config import EnvConfig, env_kwargs_from_json
+from mjx_landing.config import EnvConfig, check_ranges, env_kwargs_from_json
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
 
@@ -404,16 +404,14 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int)
     return [out]
 
 
-def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, unseen_task,
-              title: str) -> pathlib.Path:
-    """Success heatmap over (turn rate, speed): success (n_speeds, n_turn_rates) in %."""
+def draw_success_grid(fig, ax, speeds, turn_rates, success, training_box, training_tasks,
+                      unseen_task, title: str) -> None:
+    """Success heatmap over (turn rate, speed) into ``ax``: success (n_speeds, n_turn_rates)
+    in %, the training range dashed (``training_box`` ((v0, v1), (w0, w1)); None: the box
+    around ``training_tasks``), the training tasks and the unseen task marked."""
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     success = np.asarray(success, dtype=float)
-    fig, ax = plt.subplots(figsize=(max(6.0, 2.5 + 0.6 * len(turn_rates)), max(4.5, 2.0 + 0.45 * len(speeds))))
 
     def edges(x):
         x = np.asarray(x, dtype=float)
@@ -430,14 +428,28 @@ def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, u
                     color="white" if success[i, j] < 60 else "black")
     tv = [t[0] for t in training_tasks]
     tw = [t[1] for t in training_tasks]
-    ax.add_patch(matplotlib.patches.Rectangle((min(tw), min(tv)), max(tw) - min(tw), max(tv) - min(tv),
-                                              fill=False, ec="red", lw=1.5, ls="--", label="training range"))
-    ax.plot(tw, tv, "r+", ms=6, label="training tasks")
+    (v0, v1), (w0, w1) = training_box if training_box is not None else ((min(tv), max(tv)), (min(tw), max(tw)))
+    ax.add_patch(matplotlib.patches.Rectangle((w0, v0), w1 - w0, v1 - v0, fill=False, ec="red", lw=1.5,
+                                              ls="--", label="training range"))
+    if training_box is None:
+        ax.plot(tw, tv, "r+", ms=6, label="training tasks")
     ax.plot([unseen_task[1]], [unseen_task[0]], "rx", ms=6, label="unseen task")
     ax.set_xlabel("UGV turn rate ω (rad/s)")
     ax.set_ylabel("UGV speed v (m/s)")
     ax.set_title(title, fontsize=9)
     fig.colorbar(mesh, ax=ax, label="success %")
+
+
+def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, unseen_task,
+              title: str) -> pathlib.Path:
+    """Success heatmap over (turn rate, speed): success (n_speeds, n_turn_rates) in %."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 2.5 + 0.6 * len(turn_rates)), max(4.5, 2.0 + 0.45 * len(speeds))))
+    draw_success_grid(fig, ax, speeds, turn_rates, success, None, training_tasks, unseen_task, title)
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     export.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
@@ -505,7 +517,7 @@ def configured(env_cfg: EnvConfig, overrides: dict) -> EnvConfig:
     """``env_cfg`` with ``overrides``; EvalInputError (one line) for ranges it cannot draw."""
     out = dataclasses.replace(env_cfg, **overrides)
     try:
-        randomize.check_config(out)
+        check_ranges(out)
     except ValueError as e:
         raise EvalInputError(str(e)) from None
     return out

@@ -73,6 +73,13 @@ TRAIN_CASES = {
     "bad dt": (["--physics-dt", "0.03"], "--physics-dt 0.03 must divide --control-dt 0.02"),
     "zero hidden": (["--hidden-sizes", "0", "8"], "--hidden-sizes must be positive"),
     "bad activation": (["--activation", "gelu"], "--activation must be relu, tanh or swish"),
+    "unknown preset lists robust": (["--preset", "tough"], "choose from default, paper, smoke, robust"),
+    "inverted range": (["--mass-scale", "1.2", "0.8"], "--mass-scale 1.2 0.8: the range's low end is above"),
+    "negative delay": (["--action-delay", "-1", "2"], "--action-delay -1 2: must be >= 0"),
+    "fractional delay": (["--action-delay", "0", "1.5"], "--action-delay: invalid value '0 1.5'"),
+    "zero thrust": (["--thrust-scale", "0", "1"], "--thrust-scale 0.0 1.0: must be positive"),
+    "box with jitter": (["--task-box", "0", "0.4", "-1", "1"], "--task-box and --task-jitter exclude each other"),
+    "probability above 1": (["--command-change-prob", "1.5"], "--command-change-prob must lie within [0, 1]"),
 }
 
 
@@ -139,6 +146,12 @@ EVAL_CASES = {
     "zero episodes": (["--episodes", "0"], "--episodes must be positive"),
     "episodes not a number": (["--episodes", "many"], "--episodes: invalid value 'many'"),
     "unknown flag": (["--polcy", "x.npz"], "unrecognized argument(s): --polcy x.npz"),
+    "unknown suite": (["--suite", "windy"], "unknown --suite 'windy'; choose from robust, robust-ci"),
+    "unknown condition": (["--suite", "robust", "--conditions", "nominal,gusts"],
+                          "unknown --conditions name 'gusts'; choose from nominal, wide-start"),
+    "conditions without a suite": (["--conditions", "nominal"], "--conditions selects conditions of a --suite"),
+    "suite with a delay": (["--suite", "robust-ci", "--action-delay", "1"], "--action-delay does not combine with --suite"),
+    "suite with a start range": (["--suite", "robust", "--start-radius", "2:4"], "--start-radius does not combine"),
 }
 
 
