@@ -51,9 +51,12 @@ def lapack_deadlock_risk(batch: int, backend: str, version: str = jax.__version_
 
 
 def cpu_lapack_chunk(batch: int, backend: str, version: str = jax.__version__) -> int | None:
-    """The batch to split ``batch`` episodes into to stay clear of the deadlock; None: no
-    split needed."""
-    return LAPACK_SAFE_BATCH if lapack_deadlock_risk(batch, backend, version) else None
+    """The batch to split ``batch`` episodes into to stay clear of the deadlock -- at most
+    LAPACK_SAFE_BATCH, as even as the chunk count allows (336 episodes: 3 x 112, not 160 +
+    160 + a last 16 padded to 160); None: no split needed."""
+    if not lapack_deadlock_risk(batch, backend, version):
+        return None
+    return -(-batch // -(-batch // LAPACK_SAFE_BATCH))
 
 
 def cpu_lapack_warning(batch: int, backend: str, version: str = jax.__version__) -> str | None:

@@ -242,8 +242,12 @@ def rollout(env: LandingEnv, act, tasks, keys, domains=None, record_qpos: bool =
 
 def draw_domains(env: LandingEnv, tasks, keys, config: EnvConfig | None = None):
     """The batched ``randomize.Domain`` that ``env.reset_with_task`` draws for each (task,
-    key) (B, ...); ``config``: draw from that config's ranges (see ``env.draw_domain``)."""
-    return jax.jit(jax.vmap(lambda k, t: env.draw_domain(k, t, config)))(keys, tasks)
+    key) (B, ...); ``config``: draw from that config's ranges (see ``env.draw_domain``).
+
+    Drawn eagerly, op by op: a jitted draw would compile a program for every config (a
+    suite's conditions), about 2.5 s each on a CPU against 0.1 s. (Its float32 rounding
+    may differ from the same draw inside a compiled reset in the last bit.)"""
+    return jax.vmap(lambda k, t: env.draw_domain(k, t, config))(keys, tasks)
 
 
 def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, record_qpos: bool = False,

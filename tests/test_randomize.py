@@ -17,6 +17,7 @@ between shapes). Rows of the randomised batch:
 """
 
 import dataclasses
+import io
 import json
 import math
 
@@ -25,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_landing import cli, models, randomize, wrappers
+from mjx_landing import cli, evaluation, export, models, randomize, suite, wrappers
 from mjx_landing import constants as C
 from mjx_landing import physics as P
 from mjx_landing.config import PRESETS, EnvConfig, check_ranges, train_config_from_dict
@@ -384,3 +385,102 @@ def test_train_command_line_sets_the_ranges(tmp_path):
     assert cfg.env.task_box == ((0.0, 0.4), (-1.0, 1.0))
     cfg = cli.parse_train_args(["--preset", "robust", "--task-box", "None", "--task-jitter", "0.05", "0.3"])
     assert cfg.env.task_box is None
+
+
+# --- eval.py --suite ------------------------------------------------------------------------
+ISSUE_CONDITIONS = ["nominal", "wide-start", "delay-1", "delay-2", "noise-0.05", "mass-0.8", "mass-1.2",
+                    "thrust-0.9", "thrust-1.1", "friction-0.5", "command-change", "task-grid"]
+SUMMARY_KEYS = {"success_mean_pct", "success_worst_pct", "collided_mean_pct", "collided_worst_pct",
+                "out_of_bounds_mean_pct", "out_of_bounds_worst_pct", "timed_out_mean_pct",
+                "timed_out_worst_pct", "nonfinite_mean_pct", "worst_task"}
+
+
+def test_suite_conditions_are_the_ends_of_the_robust_ranges():
+    e = PRESETS["robust"].env
+    by = {c.name: c.overrides for c in suite.CONDITIONS}
+    assert list(by) == ISSUE_CONDITIONS
+    for name in ("robust", "robust-ci"):
+        assert [c.name for c in suite.SUITES[name].conditions] == ISSUE_CONDITIONS
+    assert by["nominal"] == {} and by["task-grid"] == {}
+    assert by["wide-start"] == {"start_radius": e.start_radius, "start_elevation": e.start_elevation,
+                                "start_azimuth": e.start_azimuth}
+    assert by["delay-1"] == {"action_delay": (1, 1)} and by["delay-2"] == {"action_delay": (e.action_delay[1],) * 2}
+    assert by["noise-0.05"] == {"obs_noise_pos": (e.obs_noise_pos[1],) * 2, "obs_noise_vel": (e.obs_noise_vel[1],) * 2}
+    assert by["mass-0.8"]["mass_scale"] == (e.mass_scale[0],) * 2 and by["mass-1.2"]["mass_scale"] == (e.mass_scale[1],) * 2
+    assert by["thrust-0.9"]["thrust_scale"] == (e.thrust_scale[0],) * 2
+    assert by["thrust-1.1"]["thrust_scale"] == (e.thrust_scale[1],) * 2
+    assert by["friction-0.5"] == {"wheel_friction": (e.wheel_friction[0],) * 2}
+    assert by["command-change"] == {"command_change_prob": 1.0, "task_box": e.task_box}
+    for s in suite.SUITES.values():  # the grids span the box
+        speeds, turn_rates = evaluation.parse_grid(s.grid)
+        assert (speeds[0], speeds[-1]) == e.task_box[0] and (turn_rates[0], turn_rates[-1]) == e.task_box[1]
+    ci = suite.SUITES["robust-ci"]
+    assert ci.episodes >= 8 and len(evaluation.parse_tasks(ci.tasks)) == 3
+
+
+def _tiny_policy(path, env_config: EnvConfig):
+    """A random 8 -> 8 -> 6 policy.npz that says it was trained in ``env_config``."""
+    class Normaliser:
+        mean, std = np.zeros(8), np.ones(8)
+
+    rng = np.random.default_rng(0)
+    layers = {f"hidden_{i}": {"kernel": rng.normal(size=(a, b)) * 0.3, "bias": np.zeros(b)}
+              for i, (a, b) in enumerate([(8, 8), (8, 6)])}
+    meta = {"activation": "tanh", "action_size": 3, "action_limit": 0.2,
+            "env_config": json.loads(json.dumps(dataclasses.asdict(env_config)))}
+    export.save_policy(path, Normaliser(), {"params": layers}, meta)
+
+
+@pytest.fixture(scope="module")
+def suite_run(tmp_path_factory):
+    """eval.py --suite robust-ci on a random policy trained 'with' the robust preset's env:
+    1 task, 1 episode, a 2 x 1 grid, 3 policy steps (the JSON's form, not its numbers)."""
+    d = tmp_path_factory.mktemp("suite")
+    _tiny_policy(d / "policy.npz", PRESETS["robust"].env)
+    argv = ["--suite", "robust-ci", "--policy", str(d / "policy.npz"), "--episodes", "1",
+            "--episode-length", "3", "--tasks", "0.2,0.5", "--grid", "0:0.2:2,0.5:0.5:1",
+            "--json", str(d / "suite.json"), "--plots", str(d / "plots"), "--compile-cache", ""]
+    stream = io.StringIO()
+    returned = evaluation.evaluate(cli.parse(evaluation.EvalConfig, argv, "eval.py"), stream=stream)
+    return {"dir": d, "stdout": stream.getvalue(), "json": json.loads((d / "suite.json").read_text()),
+            "returned": returned}
+
+
+def test_suite_prints_a_row_per_condition_and_writes_its_json_and_png(suite_run):
+    data = suite_run["json"]
+    assert data["suite"] == "robust-ci" and data["episodes_per_task"] == 1 and data["episode_length"] == 3
+    assert data["tasks"] == [[0.2, 0.5]]
+    assert [c["name"] for c in data["conditions"]] == ISSUE_CONDITIONS
+    assert data["conditions"] == json.loads(json.dumps(suite_run["returned"]))
+    row_keys = {"task", "episodes", "success_pct", "collided_pct", "out_of_bounds_pct", "timed_out_pct",
+                "nonfinite_pct", "time_to_land_s", "touchdown_offset_m", "ugv_speed_mps",
+                "ugv_turn_rate_radps", "episode_reward"}  # eval.py's per-task rows
+    for c in data["conditions"]:
+        assert set(c["summary"]) == SUMMARY_KEYS, c["name"]
+        assert all(set(r) == row_keys for r in c["tasks"]), c["name"]
+        assert [r["task"] for r in c["tasks"]] == ([[0.0, 0.5], [0.2, 0.5]] if c["name"] == "task-grid"
+                                                    else [[0.2, 0.5]])
+        # 3 steps from 1.5 m or farther: no landing, nothing breaks; every episode is counted
+        for r in c["tasks"]:
+            total = r["success_pct"] + r["collided_pct"] + r["out_of_bounds_pct"] + r["timed_out_pct"]
+            assert total == pytest.approx(100.0) and r["nonfinite_pct"] == 0.0
+    by = {c["name"]: c for c in data["conditions"]}
+    assert by["delay-2"]["overrides"] == {"action_delay": [2, 2]}
+    assert by["task-grid"]["grid"] == {"speeds_mps": [0.0, 0.2], "turn_rates_radps": [0.5],
+                                       "success_pct": [[0.0], [0.0]]}
+    assert "grid" not in by["nominal"]
+    lines = suite_run["stdout"].splitlines()
+    for name in ISSUE_CONDITIONS:
+        assert sum(line.split()[:1] == [name] for line in lines) == 1, name
+    png = suite_run["dir"] / "plots" / "robust-ci_suite.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_suite_conditions_differ_as_their_overrides_say(suite_run):
+    """The nominal and command-change rows start alike and drive alike for 3 steps (the
+    change comes at 1-8 s); the mass, delay and noise rows fly differently."""
+    by = {c["name"]: c["tasks"][0] for c in suite_run["json"]["conditions"]}
+    assert by["nominal"]["ugv_speed_mps"] == by["command-change"]["ugv_speed_mps"]
+    for name in ("delay-2", "noise-0.05", "mass-1.2", "thrust-0.9"):
+        assert by[name]["episode_reward"] != by["nominal"]["episode_reward"], name
+    assert by["friction-0.5"]["ugv_speed_mps"] != by["nominal"]["ugv_speed_mps"]

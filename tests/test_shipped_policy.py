@@ -1,6 +1,14 @@
-"""The shipped ``policies/landing.npz`` lands: ``eval.py`` as a user runs it, on this CPU,
-16 episodes per task, at least 90 % success on each of the 9 training tasks and on the
-unseen one (0.25 m/s, 0.5 rad/s)."""
+"""The shipped policies land.
+
+``policies/landing.npz``: ``eval.py`` as a user runs it, on this CPU, 16 episodes per task,
+at least 90 % success on each of the 9 training tasks and on the unseen one (0.25 m/s,
+0.5 rad/s).
+
+``policies/landing_robust.npz`` (issue 15, ``--preset robust``; trained on a GPU, not
+shipped yet): ``eval.py --suite robust-ci`` -- every condition of the robust suite on 3
+tasks, 8 episodes each, and a 3 x 3 task grid -- at least 80 % mean success in each
+condition. Skipped while the file is absent.
+"""
 
 import json
 import pathlib
@@ -14,6 +22,8 @@ from mjx_landing import constants as C
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 EPISODES = 16
 BAR_PCT = 90.0
+ROBUST_POLICY = ROOT / "policies" / "landing_robust.npz"
+ROBUST_BAR_PCT = 80.0
 
 
 @pytest.mark.xdist_group("shipped_policy")
@@ -30,3 +40,24 @@ def test_shipped_policy_lands_in_every_task(tmp_path):
     assert all(r["episodes"] == EPISODES for r in rows)
     below = [(r["task"], r["success_pct"]) for r in rows if r["success_pct"] < BAR_PCT]
     assert not below, f"tasks under {BAR_PCT:.0f} % success: {below}\n{proc.stdout}"
+
+
+@pytest.mark.xdist_group("shipped_policy")
+def test_robust_policy_holds_every_condition_of_the_ci_suite(tmp_path):
+    if not ROBUST_POLICY.exists():
+        pytest.skip(f"{ROBUST_POLICY.relative_to(ROOT)} is not shipped yet (issue 15: a GPU run of "
+                    "train.py --preset robust); this test runs eval.py --suite robust-ci on it")
+    from mjx_landing import suite
+
+    out = tmp_path / "suite.json"
+    proc = subprocess.run(
+        [sys.executable, "eval.py", "--suite", "robust-ci", "--policy", str(ROBUST_POLICY), "--json", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=1800,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert [c["name"] for c in data["conditions"]] == [c.name for c in suite.SUITES["robust-ci"].conditions]
+    assert data["episodes_per_task"] >= 8
+    below = [(c["name"], c["summary"]["success_mean_pct"]) for c in data["conditions"]
+             if c["summary"]["success_mean_pct"] < ROBUST_BAR_PCT]
+    assert not below, f"conditions under {ROBUST_BAR_PCT:.0f} % mean success: {below}\n{proc.stdout}"
