@@ -1,6 +1,6 @@
 """Train the landing policy with Brax PPO: ``python train.py --num-envs 2048``.
 
-``--preset {default,paper,smoke}`` picks the values every other flag defaults to;
+``--preset {default,paper,smoke,robust}`` picks the values every other flag defaults to;
 ``python train.py --help`` lists every field of the config.
 """
 
