@@ -55,9 +55,11 @@ class EvalConfig:
     seed: int = 0
     """PRNG seed of the start deviations."""
     json: str | None = None
-    """Write the per-task results to this JSON file."""
+    """Write the per-task results to this JSON file (with --suite: every condition's, see
+    mjx_landing/suite.py)."""
     plots: str | None = None
-    """Write top-view trajectory plots (paper Fig. 5) into this folder."""
+    """Write top-view trajectory plots (paper Fig. 5) into this folder (with --suite: the
+    summary PNG, SUITE_suite.png)."""
     episode_length: int | None = None
     """Policy steps per episode (T_max); default: the policy's training value."""
     grid: str | None = None
