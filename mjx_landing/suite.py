@@ -179,7 +179,7 @@ def plot_summary(path: pathlib.Path, suite_name: str, results: list[dict], episo
     ax.set_xlabel("landing success %")
     ax.axvline(80, color="grey", ls=":", lw=1)
     ax.grid(axis="x", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
     ax.set_title(f"suite {suite_name}: {episodes} episode(s) per task", fontsize=9)
     if grid:
         g = grid["grid"]
