@@ -20,7 +20,7 @@ import time
 import jax
 import numpy as np
 
-from mjx_landing import checkpoints, compat, distributed, export, ppo, progress, runfolder, signals, wrappers
+from mjx_landing import checkpoints, compat, distributed, export, ppo, progress, randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing.config import ConfigError, TrainConfig, check
@@ -75,11 +75,14 @@ def resolve_env_config(cfg: TrainConfig):
 
 def environments(cfg: TrainConfig):
     """(the training env, it wrapped for training, the evaluation env wrapped alike): the
-    evaluation's tasks are the training tasks, exact, and then the unseen one."""
+    evaluation's tasks are the training tasks, exact, then the unseen one, under nominal
+    conditions (``randomize.nominal``), in a state of the training envs' layout."""
     env = landing_env.LandingEnv(cfg.env)
-    judged = dataclasses.replace(cfg.env, tasks=(*cfg.env.tasks, C.UNSEEN_TASK), task_jitter=(0.0, 0.0))
+    judged = dataclasses.replace(cfg.env, tasks=(*cfg.env.tasks, C.UNSEEN_TASK), task_jitter=(0.0, 0.0),
+                                 task_box=None)
+    judge = landing_env.LandingEnv(judged, physics=env.physics, draws=randomize.nominal(cfg.env))
     wrap = lambda e: wrappers.wrap_for_training(e, cfg.env.episode_length)
-    return env, wrap(env), wrap(landing_env.LandingEnv(judged, physics=env.physics))
+    return env, wrap(env), wrap(judge)
 
 
 def enable_compile_cache(path: str) -> None:
