@@ -289,6 +289,7 @@ def first(tree):
 
 
 def to_devices(tree):
-    """Host arrays with a leading device axis, placed as ``pmap`` places its outputs (any
-    other placement makes the next call compile again)."""
-    return jax.pmap(lambda x: x)(tree)
+    """Host arrays with a leading device axis, placed as the stages' ``pmap`` places its
+    outputs, on a mesh of the same axis name (any other placement makes the next call of a
+    stage compile again)."""
+    return jax.pmap(lambda x: x, axis_name=AXIS)(tree)

@@ -65,11 +65,15 @@ def active(config) -> tuple[str, ...]:
 
 
 def nominal(config: EnvConfig) -> EnvConfig:
-    """``config`` with every randomisation off, the paper's fixed start pose and no task
-    jitter: the conditions ``eval.py`` evaluates a policy in unless asked otherwise."""
-    names = RANDOMISATIONS + ("start_radius", "start_elevation", "start_azimuth",
-                              "command_change_steps", "task_jitter")
+    """``config`` with every randomisation off, no task jitter, and a fixed start pose: its
+    own if it has one (a start range of no width is part of the task, not a
+    randomisation), else the paper's: the conditions ``eval.py`` and the trainer's
+    evaluation judge a policy in unless asked otherwise."""
     off = EnvConfig()
+    names = RANDOMISATIONS + ("command_change_steps", "task_jitter")
+    pose = ("start_radius", "start_elevation", "start_azimuth")
+    if any(getattr(config, n)[0] != getattr(config, n)[1] for n in pose):
+        names += pose
     return dataclasses.replace(config, **{n: getattr(off, n) for n in names})
 
 

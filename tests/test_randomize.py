@@ -137,6 +137,18 @@ def test_paper_default_and_smoke_presets_randomise_nothing():
     assert off.tasks == C.TRAINING_TASKS and off.task_box is None
 
 
+def test_nominal_keeps_a_fixed_start_pose_and_fixes_a_ranged_one_at_the_papers():
+    fixed = EnvConfig(start_radius=0.1, start_elevation=math.pi / 2, mass_scale=(0.8, 1.2))
+    kept = randomize.nominal(fixed)
+    assert (kept.start_radius, kept.start_elevation) == ((0.1, 0.1), (math.pi / 2, math.pi / 2))
+    assert kept.mass_scale is None
+    robust = randomize.nominal(PRESETS["robust"].env)
+    off = EnvConfig()
+    assert (robust.start_radius, robust.start_elevation, robust.start_azimuth) == (
+        off.start_radius, off.start_elevation, off.start_azimuth)
+    assert randomize.active(robust) == ()
+
+
 def test_robust_preset_holds_the_issue_ranges_on_the_default_ppo_settings():
     robust, default = PRESETS["robust"], PRESETS["default"]
     e = robust.env

@@ -19,6 +19,7 @@ from mjx_landing.env import METRICS
 class ToyConfig:
     tasks: tuple = ((0.1, 0.0), (0.2, 0.0), (0.3, 0.0))
     task_jitter: tuple = (0.0, 0.0)
+    task_box: tuple | None = None
 
 
 class CountdownEnv(base.Env):
@@ -41,7 +42,7 @@ class CountdownEnv(base.Env):
         zero = jnp.zeros(())
         obs = jnp.concatenate([jax.random.normal(rng, (6,)), task])
         metrics = {name: zero for name in METRICS}
-        info = {"task": task, "policy_step": jnp.zeros((), jnp.int32), "rng": rng}
+        info = {"task": task, "assigned_task": task, "policy_step": jnp.zeros((), jnp.int32), "rng": rng}
         return base.State(None, obs, zero, zero, metrics, info)
 
     def step(self, state, action):
