@@ -30,7 +30,6 @@ and library versions. Nothing here sets environment variables: XLA flags are the
 """
 
 import argparse
-import contextlib
 import dataclasses
 import datetime
 import gc
@@ -48,16 +47,16 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-# MJX prints "Failed to import warp" on stdout when Warp is absent; stdout is for JSON lines.
-with contextlib.redirect_stdout(sys.stderr):
-    from mujoco import mjx
+from mjx_landing import quiet
 
-    from mjx_landing import config as config_lib
-    from mjx_landing import constants as C
-    from mjx_landing import env as landing_env
-    from mjx_landing import models
-    from mjx_landing import physics as P
-    from mjx_landing import export, signals, training, wrappers
+quiet.import_mjx()  # stdout is for JSON lines
+from mujoco import mjx  # noqa: E402
+
+from mjx_landing import config as config_lib  # noqa: E402
+from mjx_landing import constants as C  # noqa: E402
+from mjx_landing import env as landing_env  # noqa: E402
+from mjx_landing import export, models, signals, training, wrappers  # noqa: E402
+from mjx_landing import physics as P  # noqa: E402
 
 FIGURES = ("raw", "env", "train", "time-to-target")
 UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s",

@@ -13,6 +13,7 @@ import sys
 
 import tyro
 
+from mjx_landing import quiet
 from mjx_landing.config import PRESETS, ConfigError, TrainConfig, check_ranges, train_config_from_dict
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes, tyro.conf.FlagConversionOff)
@@ -160,7 +161,7 @@ def parse_train_args(argv) -> TrainConfig:
                              "config.json gives the defaults")
         default = _resumed_defaults(resume)
     description = (
-        "Train the landing policy with Brax PPO.\n\n"
+        "Train the landing policy with PPO (Brax's networks and loss).\n\n"
         f"--preset {{{','.join(PRESETS)}}}  preset whose values the flags below default to "
         f"(now: {preset}); with --resume RUN_DIR they default to RUN_DIR/config.json"
     )
@@ -218,7 +219,8 @@ def train_main(argv, started: float | None = None) -> int:
     except ValueError as e:
         return fail(str(e))
     try:
-        from mjx_landing import checkpoints, runfolder, signals, training  # after parsing: --help needs no JAX
+        quiet.import_mjx()  # after parsing: --help needs no JAX
+        from mjx_landing import checkpoints, runfolder, signals, training
     except KeyboardInterrupt:
         return _interrupted("before training started; nothing saved")
     try:
@@ -240,6 +242,7 @@ def eval_main(argv) -> int:
             from mjx_landing import video
 
             video.choose_gl_backend()
+        quiet.import_mjx()
         from mjx_landing import evaluation, inference
 
         try:

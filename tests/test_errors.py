@@ -190,6 +190,7 @@ def test_train_py_help_exits_0():
     proc = run_script("train.py", "--help")
     assert proc.returncode == 0, proc.stderr
     assert "--num-envs" in proc.stdout and "--preset" in proc.stdout and not proc.stderr.strip()
+    assert "Failed to import warp" not in proc.stdout
 
 
 def test_envs_that_two_devices_cannot_split(tmp_path):

@@ -102,6 +102,7 @@ def test_eval_prints_the_table_and_writes_json(smoke_run, tmp_path):
                       "--json", str(js))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "success" in proc.stdout and "(0.25, +0.500)" in proc.stdout
+    assert "Failed to import" not in proc.stdout  # MJX's notice that Warp is absent stays off stdout
     rows = json.loads(js.read_text())["tasks"]
     assert len(rows) == 10 and rows[-1]["task"] == [0.25, 0.5]
     for r in rows:
