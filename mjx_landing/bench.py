@@ -428,7 +428,7 @@ def main(argv=None) -> int:
 def sweep(args) -> int:
     """Measures every figure of ``args`` at every batch and device count, printing each line."""
     base_cfg = config_lib.PRESETS[args.preset]
-    env_cfg = training.resolve_env_config(base_cfg)
+    env_cfg = config_lib.shaping_discount_of(base_cfg.env, base_cfg.ppo.discounting)
     report = Reporter(args.out, args.devices[0])
     log(f"{' / '.join(map(str, args.devices))} x {jax.devices()[0].device_kind} "
         f"({jax.default_backend()}), figures {args.figures}, num_envs {args.num_envs}")

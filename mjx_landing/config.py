@@ -49,8 +49,8 @@ class EnvConfig:
     ``reward_k`` (the paper, Phi = phi). Potential-based, so the optimal policy stays the
     same; a larger value pulls harder towards the UGV."""
     shaping_discount: float | None = None
-    """gamma of the shaping F = gamma Phi(t) - Phi(t-1); None: PPO's discount in training,
-    the paper's 0.9 elsewhere."""
+    """gamma of the shaping F = gamma Phi(t) - Phi(t-1); None: the discount of the PPO
+    that trains with it (``shaping_discount_of``)."""
     tasks: tuple[tuple[float, float], ...] = C.TRAINING_TASKS
     """(speed m/s, turn rate rad/s) of each training task, balanced across environments."""
     task_jitter: tuple[float, float] = (0.0, 0.0)
@@ -336,6 +336,19 @@ PRESETS = {
 ``paper`` (the paper's PPO settings), ``smoke`` (a 1.5 min CPU check) and ``robust``
 (issue 15: every randomisation on; the default's PPO settings, untuned for it). Only
 ``robust`` randomises anything beyond the default's task jitter."""
+
+
+PAPER_DISCOUNT = 0.9
+"""The paper's gamma: the shaping discount of an environment no PPO trains with."""
+
+
+def shaping_discount_of(env: EnvConfig, ppo_discount: float = PAPER_DISCOUNT) -> EnvConfig:
+    """``env`` with a concrete shaping discount: its own, or where None the discount of the
+    PPO that trains with it (potential-based shaping leaves the optimal policy alone only
+    with PPO's own gamma), the paper's 0.9 where none does (evaluation)."""
+    if env.shaping_discount is not None:
+        return env
+    return dataclasses.replace(env, shaping_discount=ppo_discount)
 
 
 # --- Validation ------------------------------------------------------------------------

@@ -78,6 +78,9 @@ HUSKY_MAX_SPEED = 1.0  # m/s
 OUTER_AREA_SIZE = (0.6, 0.6)  # m
 INNER_AREA_SIZE = (0.3, 0.3)  # m
 
+# --- How an episode ends (the env's termination metrics, in the order they are judged) -------
+TERMINATIONS = ("landed", "collided", "out_of_bounds", "nonfinite")
+
 # --- Tasks (paper Sec. V) --------------------------------------------------------------------
 TASK_SPEEDS = (0.1, 0.2, 0.3)  # m/s
 TASK_TURN_RATES = (-math.pi / 4, 0.0, math.pi / 4)  # rad/s

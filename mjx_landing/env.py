@@ -7,18 +7,19 @@ import jax.numpy as jnp
 from brax.envs import base
 from mujoco import mjx
 
+from mjx_landing import constants as C
 from mjx_landing import physics as P
 from mjx_landing import randomize, rewards
-from mjx_landing.config import EnvConfig, check_ranges
+from mjx_landing.config import EnvConfig, check_ranges, shaping_discount_of
 
 OBSERVATION_NAMES = (
     "rel_pos_x", "rel_pos_y", "rel_pos_z", "rel_vel_x", "rel_vel_y", "rel_vel_z",
     "cmd_speed", "cmd_turn_rate",
 )
+REL_POS = slice(0, 3)  # observation entries rel_pos_{x,y,z}
+RELATIVE = slice(0, 6)  # rel_pos and rel_vel: the state part of the observation (eq. 2)
 ACTION_NAMES = ("offset_x", "offset_y", "offset_z")
-TERMINATIONS = ("landed", "collided", "out_of_bounds", "nonfinite")
-PAPER_DISCOUNT = 0.9  # gamma of the paper, for the shaping term when none is given
-METRICS = TERMINATIONS + ("timed_out", "time_to_land", "touchdown_offset")
+METRICS = C.TERMINATIONS + ("timed_out", "time_to_land", "touchdown_offset")
 
 
 class LandingEnv(base.Env):
@@ -64,8 +65,7 @@ class LandingEnv(base.Env):
         evaluation env whose episodes draw nominal conditions then batches with training
         envs."""
         check_ranges(config)
-        if config.shaping_discount is None:
-            config = dataclasses.replace(config, shaping_discount=PAPER_DISCOUNT)
+        config = shaping_discount_of(config)
         self.config = config
         self._draws = config if draws is None else draws
         self.physics = physics or P.make_physics(config.control_dt, config.physics_dt)
@@ -141,7 +141,7 @@ class LandingEnv(base.Env):
         data = self._data0.replace(qpos=self._data0.qpos.at[q : q + 3].set(start))
         true_obs = self._observation(data, task)
         _, phi = rewards.reward_terms(
-            true_obs[:6], 0.0, 0.0, self.config.reward_k, self.config.r_dock,
+            true_obs[RELATIVE], 0.0, 0.0, self.config.reward_k, self.config.r_dock,
             self.config.shaping_discount, self.config.shaping_k,
         )
         zero = jnp.zeros(())
@@ -213,13 +213,13 @@ class LandingEnv(base.Env):
 
         collided = jnp.any(collided) & finite
         landed = (jnp.max(contact_hist) >= cfg.landing_steps * cfg.control_steps) & ~collided & finite
-        rel_pos = true_obs[:3]  # landing-area centre minus drone, of the (kept) state
+        rel_pos = true_obs[REL_POS]  # landing-area centre minus drone, of the (kept) state
         distance = jnp.linalg.norm(rel_pos)
         out_of_bounds = (distance > cfg.boundary) & ~collided & ~landed & finite
         terminated = landed | collided | out_of_bounds | ~finite
 
         terms, phi = rewards.reward_terms(
-            true_obs[:6], landed.astype(jnp.float32), state.info["phi"], cfg.reward_k, cfg.r_dock,
+            true_obs[RELATIVE], landed.astype(jnp.float32), state.info["phi"], cfg.reward_k, cfg.r_dock,
             cfg.shaping_discount, cfg.shaping_k,
         )
         terms = {k: jnp.where(finite, v, 0.0) for k, v in terms.items()}

@@ -27,7 +27,7 @@ import numpy as np
 
 from mjx_landing import constants as C
 from mjx_landing import physics as P
-from mjx_landing import compat, export, inference, randomize
+from mjx_landing import compat, export, inference, ppo, randomize
 from mjx_landing.config import EnvConfig, check_ranges, env_kwargs_from_json
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
@@ -167,7 +167,7 @@ def jax_policy(policy: inference.NumpyPolicy):
     mean, std = jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_std)
     weights = [jnp.asarray(w) for w in policy.weights]
     biases = [jnp.asarray(b) for b in policy.biases]
-    act = {"relu": jax.nn.relu, "tanh": jnp.tanh, "swish": jax.nn.swish}[policy.metadata["activation"]]
+    act = ppo.ACTIVATIONS[policy.metadata["activation"]]
 
     def apply(obs):
         x = (obs - mean) / std
@@ -220,8 +220,7 @@ def rollout(env: LandingEnv, act, tasks, keys, domains=None, record_qpos: bool =
                 "done": nxt.done,
                 # Counted on the ending step only: a finished episode stays frozen.
                 **{k: jnp.where(done, 0.0, nxt.metrics[k])
-                   for k in ("landed", "collided", "out_of_bounds", "nonfinite",
-                             "time_to_land", "touchdown_offset")},
+                   for k in (*C.TERMINATIONS, "time_to_land", "touchdown_offset")},
                 "reward": jnp.where(done, 0.0, nxt.reward),
                 "policy_action": computed,
                 "action": action,
@@ -366,7 +365,7 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int) -> list[pathlib.Path]:
+def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int, dt: float) -> list[pathlib.Path]:
     """Top-view trajectories (paper Fig. 5): the first episode of each task, one panel each."""
     import matplotlib
 
@@ -392,7 +391,7 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int)
         landed = records["landed"][:, b].sum() > 0
         travelled = float(np.sum(np.linalg.norm(np.diff(ugv[:, :2], axis=0), axis=1))) if steps > 1 else 0.0
         ax.set_title(f"v={v:.2f} m/s, w={w:+.2f} rad/s\n"
-                     f"{'landed' if landed else 'not landed'} after {steps * 0.2:.1f} s, "
+                     f"{'landed' if landed else 'not landed'} after {steps * dt:.1f} s, "
                      f"UGV moved {travelled:.2f} m", fontsize=8)
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
@@ -594,7 +593,7 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
             print(f"{v:6.3f}  " + " ".join(f"{x:6.1f}" for x in row), file=stream)
         print(f"wrote {png} and {grid_json}", file=stream)
     if cfg.plots:
-        for p in plot_trajectories(pathlib.Path(cfg.plots), tasks, np.asarray(drone0), records, cfg.episodes):
+        for p in plot_trajectories(pathlib.Path(cfg.plots), tasks, np.asarray(drone0), records, cfg.episodes, env.dt):
             print(f"wrote {p}", file=stream)
     if cfg.video:
         write_video(cfg, env, tasks, records, np.asarray(qpos0), stream)

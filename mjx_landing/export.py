@@ -15,8 +15,7 @@ from importlib import metadata
 import numpy as np
 
 from mjx_landing import constants as C
-
-FORMAT = "mjx_landing.policy/1"
+from mjx_landing.inference import FORMAT  # the reader's format is the one written
 
 
 def policy_arrays(normalizer_params, policy_params) -> dict[str, np.ndarray]:

@@ -14,7 +14,8 @@ import zlib
 
 import numpy as np
 
-FORMAT = "mjx_landing.policy/1"  # kept equal to export.FORMAT (a test checks)
+FORMAT = "mjx_landing.policy/1"
+"""The layout tag of policy.npz (``export`` writes it, ``load_policy`` checks it)."""
 _ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,

@@ -38,6 +38,7 @@ from mjx_landing.config import PPOConfig
 
 AXIS = wrappers.PMAP_AXIS  # the device axis: gradients and statistics are averaged over it
 ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jax.nn.tanh, "swish": jax.nn.swish}
+"""The JAX function of each of ``config.ACTIVATIONS`` (inference.py has their numpy twins)."""
 
 
 @struct.dataclass

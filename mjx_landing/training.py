@@ -23,7 +23,7 @@ import numpy as np
 from mjx_landing import checkpoints, compat, distributed, export, ppo, progress, randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
-from mjx_landing.config import ConfigError, TrainConfig, check
+from mjx_landing.config import ConfigError, TrainConfig, check, shaping_discount_of
 
 FIXED_ON_RESUME = {"ppo": ("hidden_sizes", "activation", "normalize_observations", "num_envs"),
                    "": ("eval_episodes",)}
@@ -66,13 +66,6 @@ class Setup:
 
 
 # --- Set-up -----------------------------------------------------------------------------------
-def resolve_env_config(cfg: TrainConfig):
-    """The environment config with the shaping discount tied to PPO's when unset."""
-    if cfg.env.shaping_discount is None:
-        return dataclasses.replace(cfg.env, shaping_discount=cfg.ppo.discounting)
-    return cfg.env
-
-
 def environments(cfg: TrainConfig):
     """(the training env, it wrapped for training, the evaluation env wrapped alike): the
     evaluation's tasks are the training tasks, exact, then the unseen one, under nominal
@@ -99,7 +92,7 @@ def device_info(devices: int) -> dict:
 
 def setup(cfg: TrainConfig) -> Setup:
     """Builds the env and the programs for ``cfg`` (``check``ed already)."""
-    cfg = dataclasses.replace(cfg, env=resolve_env_config(cfg))
+    cfg = dataclasses.replace(cfg, env=shaping_discount_of(cfg.env, cfg.ppo.discounting))
     local = distributed.local_devices(cfg)
     devices = local * jax.process_count()
     env, train_env, eval_env = environments(cfg)

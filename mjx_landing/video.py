@@ -15,6 +15,8 @@ import warnings
 
 import numpy as np
 
+from mjx_landing.constants import TERMINATIONS  # names only: MuJoCo must not load before MUJOCO_GL is set
+
 HOLD_S = 1.0
 """Seconds the last frame of each episode is held, with its outcome written on it."""
 
@@ -46,10 +48,10 @@ def hold_frames(dt: float) -> int:
 
 def outcome(records: dict, b: int) -> str:
     """How episode ``b`` of the rollout records ended, in words."""
-    for key, text in (("landed", "landed"), ("collided", "collided"),
-                      ("out_of_bounds", "out of bounds"), ("nonfinite", "physics diverged")):
+    words = {"out_of_bounds": "out of bounds", "nonfinite": "physics diverged"}
+    for key in TERMINATIONS:
         if records[key][:, b].sum() > 0:
-            return text
+            return words.get(key, key)
     return "timed out"
 
 

@@ -60,7 +60,6 @@ def test_npz_actions_equal_brax_inference(tmp_path):
     meta = {"activation": "relu", "action_size": 3, "action_limit": 0.2, "observation_size": 8}
     export.save_policy(path, norm, policy_params, meta)
     loaded = inference.load_policy(path, expected_observation_size=8)
-    assert inference.FORMAT == export.FORMAT
 
     obs = np.asarray(jax.random.normal(jax.random.PRNGKey(3), (1000, 8)) * 2.0)
     with jax.default_matmul_precision("highest"):
@@ -173,3 +172,13 @@ def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):
     assert summary["steps_to_target"] is None and summary["steps"] == 540
     assert [r["step"] for r in rows] == [0, 180, 360]  # one evaluation a training step
     assert all(r["eval/episodes"] == 9 and r["eval/avg_episode_length"] == 1.0 for r in rows)
+
+
+def test_every_activation_has_its_jax_and_numpy_function():
+    from mjx_landing.config import ACTIVATIONS
+
+    assert set(ppo.ACTIVATIONS) == set(inference._ACTIVATIONS) == set(ACTIVATIONS)
+    x = np.linspace(-3, 3, 13, dtype=np.float32)
+    for name in ACTIVATIONS:
+        np.testing.assert_allclose(inference._ACTIVATIONS[name](x), np.asarray(ppo.ACTIVATIONS[name](x)),
+                                   rtol=1e-6, atol=1e-6, err_msg=name)
