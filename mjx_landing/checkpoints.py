@@ -18,7 +18,7 @@ import zlib
 import jax
 import numpy as np
 
-from mjx_landing import export
+from mjx_landing import files
 from mjx_landing.runfolder import CHECKPOINTS
 
 FORMAT = "mjx_landing.checkpoint/1"
@@ -54,7 +54,7 @@ def save(run_dir: pathlib.Path, step: int, state, meta: dict) -> pathlib.Path:
     header = {"format": FORMAT, "step": int(step), "leaves": len(leaves), "structure": _structure(state), **meta}
     arrays["meta"] = np.array(json.dumps(header))
     path = root / f"{int(step):012d}.npz"
-    export.atomic_write(path, lambda f: np.savez(f, **arrays))
+    files.atomic_write(path, lambda f: np.savez(f, **arrays))
     for _, old in listed(run_dir)[:-KEEP]:
         old.unlink(missing_ok=True)
     return path

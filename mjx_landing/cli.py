@@ -205,7 +205,7 @@ def writable_output(path: str, is_dir: bool) -> str | None:
     folder = target if is_dir else target.parent
     if not is_dir and target.is_dir():
         return f"{target} is a folder"
-    from mjx_landing.export import writable_folder
+    from mjx_landing.files import writable_folder
 
     problem = writable_folder(folder)
     return f"cannot write to {folder}: {problem}" if problem else None

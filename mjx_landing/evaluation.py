@@ -14,7 +14,6 @@ policy was trained with -- and the flags switch single randomisations on through
 """
 
 import dataclasses
-import json
 import math
 import os
 import pathlib
@@ -27,7 +26,7 @@ import numpy as np
 
 from mjx_landing import constants as C
 from mjx_landing import physics as P
-from mjx_landing import compat, export, inference, ppo, randomize
+from mjx_landing import compat, files, inference, ppo, randomize
 from mjx_landing.config import EnvConfig, check_ranges, env_kwargs_from_json
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
@@ -404,7 +403,7 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int,
     fig.suptitle("Top view: UGV (red, marked every 15 policy steps), drone (blue, every 5)")
     fig.tight_layout()
     out = path / "trajectories.png"
-    export.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=120))
+    files.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
     return [out]
 
@@ -457,7 +456,7 @@ def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, u
     draw_success_grid(fig, ax, speeds, turn_rates, success, None, training_tasks, unseen_task, title)
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    export.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
+    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
     return path
 
@@ -467,11 +466,6 @@ def enable_compile_cache(path: str) -> None:
     if path:
         jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(path).expanduser()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def _write_json(path: pathlib.Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    export.atomic_write(path, lambda f: f.write(json.dumps(payload, indent=2).encode()))
 
 
 DEFAULT_EPISODES = 32
@@ -573,14 +567,14 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     base = {"policy": str(cfg.policy), "episodes_per_task": cfg.episodes, "seed": cfg.seed,
             "device": jax.devices()[0].device_kind, "conditions": conditions}
     if cfg.json:
-        _write_json(pathlib.Path(cfg.json), {**base, "tasks": rows})
+        files.write_json(pathlib.Path(cfg.json), {**base, "tasks": rows})
         print(f"wrote {cfg.json}", file=stream)
     if cfg.grid is not None:
         success = np.array([r["success_pct"] for r in rows]).reshape(len(speeds), len(turn_rates))
         out = pathlib.Path(cfg.grid_out)
         out.parent.mkdir(parents=True, exist_ok=True)
         grid_json = out.with_name(out.name + ".json")
-        _write_json(grid_json, {**base, "speeds_mps": speeds, "turn_rates_radps": turn_rates,
+        files.write_json(grid_json, {**base, "speeds_mps": speeds, "turn_rates_radps": turn_rates,
                                 "success_pct": success.tolist(),
                                 "training_tasks": [list(t) for t in env_cfg.tasks], "tasks": rows})
         title = (f"landing success, {cfg.episodes} episode(s) per cell\n"

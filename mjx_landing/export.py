@@ -7,14 +7,13 @@ JSON string (see ``metadata``). ``mjx_landing.inference`` reads it with numpy al
 
 import dataclasses
 import json
-import os
 import pathlib
-import tempfile
 from importlib import metadata
 
 import numpy as np
 
 from mjx_landing import constants as C
+from mjx_landing import files
 from mjx_landing.inference import FORMAT  # the reader's format is the one written
 
 
@@ -32,44 +31,12 @@ def policy_arrays(normalizer_params, policy_params) -> dict[str, np.ndarray]:
     return arrays
 
 
-def writable_folder(folder) -> str | None:
-    """Creates ``folder`` if needed and proves it writable: None, or why not (one line)."""
-    folder = pathlib.Path(folder).expanduser()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".write_test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        return str(e.strerror or e)
-    return None
-
-
-def atomic_write(path: pathlib.Path, write) -> None:
-    """Calls ``write(file)`` on a temporary file beside ``path``, then renames it into place."""
-    path = pathlib.Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_policy(path, normalizer_params, policy_params, metadata: dict) -> None:
     """Writes ``policy.npz`` atomically: arrays plus a JSON ``metadata`` string."""
     arrays = policy_arrays(normalizer_params, policy_params)
     meta = {"format": FORMAT, "num_layers": sum(k.endswith("_weight") for k in arrays), **metadata}
     arrays["metadata"] = np.array(json.dumps(meta, sort_keys=True))
-    atomic_write(pathlib.Path(path), lambda f: np.savez(f, **arrays))
+    files.atomic_write(pathlib.Path(path), lambda f: np.savez(f, **arrays))
 
 
 def library_versions() -> dict[str, str]:

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from mjx_landing import export
+from mjx_landing import files
 
 REWARD_KEY = "eval/episode_reward"
 SUCCESS_KEY = "eval/episode_landed"
@@ -62,7 +62,7 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
     ax_s.set_title("landing success over all 9 training tasks", fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    export.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=130))
+    files.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=130))
     plt.close(fig)
     return out
 

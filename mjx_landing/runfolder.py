@@ -8,7 +8,7 @@ import json
 import os
 import pathlib
 
-from mjx_landing import export
+from mjx_landing import files
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -25,7 +25,7 @@ class RunFolderError(Exception):
 def prepare(out: str) -> pathlib.Path:
     """Creates the run folder and proves it writable, or raises RunFolderError."""
     run_dir = pathlib.Path(out).expanduser()
-    problem = export.writable_folder(run_dir)
+    problem = files.writable_folder(run_dir)
     if problem:
         raise RunFolderError(f"cannot write to output folder {run_dir}: {problem}")
     return run_dir
@@ -72,10 +72,6 @@ def writing(run_dir: pathlib.Path, step: int | None = None):
         raise RunFolderError(f"cannot write to {run_dir}: {e.strerror or e}{kept}") from None
 
 
-def write_json(path: pathlib.Path, obj) -> None:
-    export.atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
-
-
 def read_metrics(path: pathlib.Path) -> list[dict]:
     """The rows of a metrics.jsonl; a line cut short (by a kill) or unreadable is skipped."""
     if not path.exists():
@@ -100,5 +96,5 @@ def keep_metrics(path: pathlib.Path, count: int) -> list[dict]:
     """Rewrites metrics.jsonl with its first ``count`` rows (those a checkpoint knows of)."""
     rows = read_metrics(path)[:count]
     text = "".join(json.dumps(r) + "\n" for r in rows)
-    export.atomic_write(path, lambda f: f.write(text.encode()))
+    files.atomic_write(path, lambda f: f.write(text.encode()))
     return rows

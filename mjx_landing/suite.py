@@ -30,7 +30,6 @@ ones: the rows differ in their condition alone.
 """
 
 import dataclasses
-import json
 import math
 import pathlib
 import sys
@@ -39,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_landing import compat, export, inference, randomize
+from mjx_landing import compat, files, inference, randomize
 from mjx_landing import constants as C
 from mjx_landing import evaluation as E
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
@@ -189,7 +188,7 @@ def plot_summary(path: pathlib.Path, suite_name: str, results: list[dict], episo
         axes[0][1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    export.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
+    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
     return path
 
@@ -258,9 +257,7 @@ def run(cfg: "E.EvalConfig", stream=sys.stdout) -> list[dict]:
                    "seed": cfg.seed, "device": jax.devices()[0].device_kind,
                    "episode_length": base.episode_length, "tasks": [list(t) for t in tasks],
                    "conditions": results}
-        path = pathlib.Path(cfg.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        export.atomic_write(path, lambda f: f.write(json.dumps(payload, indent=2).encode()))
+        files.write_json(cfg.json, payload)
         print(f"wrote {cfg.json}", file=stream)
     if cfg.plots:
         png = plot_summary(pathlib.Path(cfg.plots) / f"{suite.name}_suite.png", suite.name, results,

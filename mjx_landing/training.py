@@ -20,7 +20,7 @@ import time
 import jax
 import numpy as np
 
-from mjx_landing import checkpoints, compat, distributed, export, ppo, progress, randomize, runfolder, signals, wrappers
+from mjx_landing import checkpoints, compat, distributed, export, files, ppo, progress, randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing.config import ConfigError, TrainConfig, check, shaping_discount_of
@@ -309,7 +309,7 @@ def finish(run: Run, started: float, stopped_by: int | None) -> dict:
     result = summary(run, started, stopped_by)
     if run.s.lead:
         with run.writes(book.step):
-            runfolder.write_json(run.run_dir / runfolder.SUMMARY, result)
+            files.write_json(run.run_dir / runfolder.SUMMARY, result)
     return result
 
 
@@ -321,7 +321,7 @@ def open_folder(s: Setup, run_dir: pathlib.Path) -> None:
     enable_compile_cache(s.cfg.compile_cache)
     if not s.lead:
         return
-    runfolder.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))
+    files.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))
     if not s.cfg.resume:
         for name in (runfolder.METRICS, runfolder.SUMMARY):
             (run_dir / name).unlink(missing_ok=True)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_landing import checkpoints, cli, export, inference, ppo, runfolder, training, wrappers
+from mjx_landing import checkpoints, cli, files, inference, ppo, runfolder, training, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing import physics as P
@@ -344,7 +344,7 @@ def test_no_usable_checkpoint_is_a_one_line_error(three_checkpoints, tmp_path, c
 def test_a_folder_that_stops_taking_writes_is_a_one_line_error_and_keeps_the_last_files(tmp_path, capsys):
     """The disk fills up at the run's third checkpoint: one line, exit 2, and the policy and
     checkpoint written before it are whole."""
-    real = export.atomic_write
+    real = files.atomic_write
     written = []
 
     def full_disk(path, write):
@@ -356,7 +356,7 @@ def test_a_folder_that_stops_taking_writes_is_a_one_line_error_and_keeps_the_las
 
     out = tmp_path / "run"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(export, "atomic_write", full_disk)
+        mp.setattr(files, "atomic_write", full_disk)
         rc, _ = tiny_train(out, *SHORT, "--checkpoint-every", "0.000001")
     err = capsys.readouterr().err
     assert_one_error_line(rc, err, f"cannot write to {out}: No space left on device; the policy and "
