@@ -54,9 +54,25 @@ def _given(args, flag: str) -> str | None:
     return found
 
 
+TYRO_EVENTS = ("UnrecognizedArgs", "InvalidChoice", "BadValue", "InstantiationFailure", "MissingArgs")
+"""The parse-error events of tyro's private ``_errors`` module that ``_one_line`` words."""
+
+
+def tyro_errors():
+    """tyro's private ``_errors`` module if it still has the parse-error hook and events
+    this module relies on, else None (then ``parse`` condenses tyro's boxed text instead;
+    tests/test_errors.py fails first, so an upgrade of tyro is noticed)."""
+    try:
+        from tyro import _errors
+    except ImportError:
+        return None
+    needed = ("on_parse_error", *TYRO_EVENTS)
+    return _errors if all(hasattr(_errors, name) for name in needed) else None
+
+
 def _one_line(event, args) -> str | None:
     """Our message for a tyro parse-error event (None: let tyro word it)."""
-    from tyro import _errors as E
+    E = tyro_errors()
 
     arg = getattr(event, "argument", None)
     name = arg.display_name() if arg is not None else None
@@ -108,12 +124,8 @@ def parse(cls, args, prog: str, **kwargs):
         if message:
             raise _Rejected(message)
 
-    try:
-        from tyro import _errors
-
-        hooked = _errors.on_parse_error(hook)
-    except (ImportError, AttributeError):  # another tyro version: condense its text instead
-        hooked = contextlib.nullcontext()
+    errors = tyro_errors()
+    hooked = errors.on_parse_error(hook) if errors else contextlib.nullcontext()
     captured = io.StringIO()
     try:
         with hooked, contextlib.redirect_stderr(captured):

@@ -1,7 +1,7 @@
 """Physical constants, model names and file paths (no logic, no JAX).
 
-Numbers come from ``SPEC.md`` (Crazyflie 2.x as in gym-pybullet-drones' ``cf2x``,
-Clearpath Husky A200, and the paper's task definitions).
+Numbers come from the vehicles' published specifications (Crazyflie 2.x as in
+gym-pybullet-drones' ``cf2x``, Clearpath Husky A200) and the paper's task definitions.
 """
 
 import math

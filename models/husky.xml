@@ -1,4 +1,4 @@
-<!-- Clearpath Husky A200-sized skid-steer UGV (constants in SPEC.md). The chassis rides on
+<!-- Clearpath Husky A200-sized skid-steer UGV (constants in mjx_landing/constants.py). The chassis rides on
      a free joint; four wheels on hinge joints are driven by velocity servos and roll on the
      floor through real contacts, so skidding in turns is simulated, not scripted. The top
      plate carries a landing deck of two separate geoms: the outer area (0.6 x 0.6 m) and,

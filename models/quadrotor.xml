@@ -1,4 +1,4 @@
-<!-- Crazyflie 2.x nano-quadrotor (constants of gym-pybullet-drones' cf2x, see SPEC.md).
+<!-- Crazyflie 2.x nano-quadrotor (constants of gym-pybullet-drones' cf2x, in mjx_landing/constants.py).
      Four rotors in an X layout; each actuator's control is that rotor's thrust in newtons,
      applied along the body z axis at the rotor site, with the drag torque km/kf * thrust
      about z (alternating sign). Collision: four small spheres under the rotors (MJX cannot

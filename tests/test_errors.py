@@ -205,3 +205,9 @@ def test_envs_that_two_devices_cannot_split(tmp_path):
 def test_eval_py_truncated_policy_is_one_line_status_2(policy_files):
     proc = run_script("eval.py", "--policy", str(policy_files / "truncated.npz"))
     assert_one_error_line(proc.returncode, proc.stderr, "is not a readable npz policy file")
+
+
+def test_the_tyro_hook_the_one_line_errors_rely_on_is_there():
+    """cli words tyro's parse errors through tyro's private ``_errors`` module (its hook and
+    event classes); a tyro without them would fall back to worse messages: fail here."""
+    assert cli.tyro_errors() is not None, "tyro's _errors module lacks on_parse_error or " + ", ".join(cli.TYRO_EVENTS)
