@@ -30,33 +30,26 @@ and library versions. Nothing here sets environment variables: XLA flags are the
 """
 
 import argparse
-import dataclasses
 import datetime
 import gc
 import json
 import os
-import shutil
 import statistics
 import subprocess
 import sys
-import tempfile
-import time
 
 import jax
-import jax.numpy as jnp
-import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_landing import quiet
 
 quiet.import_mjx()  # stdout is for JSON lines
-from mujoco import mjx  # noqa: E402
 
 from mjx_landing import config as config_lib  # noqa: E402
-from mjx_landing import constants as C  # noqa: E402
-from mjx_landing import env as landing_env  # noqa: E402
-from mjx_landing import export, models, signals, training, wrappers  # noqa: E402
-from mjx_landing import physics as P  # noqa: E402
+from mjx_landing import export, signals  # noqa: E402
+from mjx_landing.throughput import (  # noqa: E402
+    batch_sharding, bench_env, bench_raw, bench_time_to_target, bench_train, log,
+)
+from mjx_landing.validation import ConfigError  # noqa: E402
 
 FIGURES = ("raw", "env", "train", "time-to-target")
 UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s",
@@ -117,236 +110,6 @@ class Reporter:
             with open(self.out, "a") as f:
                 f.write(line + "\n")
         return row
-
-
-def log(text: str) -> None:
-    print(f"[bench] {text}", file=sys.stderr, flush=True)
-
-
-def batch_sharding(num_devices: int) -> NamedSharding:
-    """Shards the leading (environment) axis over the first ``num_devices`` local devices."""
-    mesh = Mesh(np.array(jax.local_devices()[:num_devices]), ("batch",))
-    return NamedSharding(mesh, PartitionSpec("batch"))
-
-
-def _strip_weak_type(tree):
-    """As Brax does: a weakly typed leaf would make the second call compile again."""
-    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
-
-
-def _signature(tree):
-    return jax.tree.map(
-        lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False), getattr(x, "sharding", None)), tree
-    )
-
-
-def _time_calls(fn, carry, steps: int):
-    """Compiles and warms ``fn`` (until its output types equal its input types), then
-    times ``steps`` calls, each blocked on."""
-    carry = _strip_weak_type(carry)
-    t = time.perf_counter()
-    for warmup in range(1, 4):
-        before = _signature(carry)
-        carry = jax.block_until_ready(fn(carry))
-        if _signature(carry) == before:
-            break
-    first_call = time.perf_counter() - t
-    times = []
-    for _ in range(steps):
-        t = time.perf_counter()
-        carry = jax.block_until_ready(fn(carry))
-        times.append(time.perf_counter() - t)
-    return carry, (first_call, warmup), times
-
-
-def _timing_extra(warm: tuple[float, int], times: list[float]) -> dict:
-    first_call, warmup = warm
-    return {
-        "timed_calls": len(times),
-        "warmup_calls": warmup,
-        "warmup_s": round(first_call, 4),  # compile + the warm-up call(s)
-        "call_s_median": round(statistics.median(times), 6),
-        "call_s_min": round(min(times), 6),
-        "call_s_max": round(max(times), 6),
-    }
-
-
-# --- Figure 1: raw mjx.step ----------------------------------------------------------------
-def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding) -> dict:
-    """Physics steps/s of ``mjx.step`` alone, rotors at hover thrust, wheels at rest."""
-    mj_model = models.load_model(env_cfg.physics_dt)
-    phys = P.make_physics(env_cfg.control_dt, env_cfg.physics_dt, mj_model=mj_model)
-    model = phys.model
-    drone = mj_model.body(C.DRONE_BODY).id
-    hover = float(mj_model.body_subtreemass[drone]) * float(np.linalg.norm(mj_model.opt.gravity)) / 4
-    data0 = mjx.make_data(model)
-    ctrl = data0.ctrl.at[jnp.asarray(phys.ids.rotor_actuators)].set(hover)
-    data0 = data0.replace(ctrl=ctrl)
-    batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), data0)
-    batch = jax.device_put(batch, sharding)
-
-    def one_env(d):
-        def body(d, _):
-            return mjx.step(model, d), None
-
-        d, _ = jax.lax.scan(body, d, None, length=scan_length)
-        return d
-
-    fn = jax.jit(jax.vmap(one_env), in_shardings=sharding, out_shardings=sharding, donate_argnums=0)
-    batch, warm, times = _time_calls(fn, batch, steps)
-    finite = bool(jax.device_get(jnp.all(jax.vmap(P.is_finite)(batch))))
-    total = sum(times)
-    return {
-        "value": num_envs * scan_length * steps / total,
-        "unit": "physics steps/s",
-        "physics_steps_per_call": scan_length,
-        "physics_dt": env_cfg.physics_dt,
-        "hover_thrust_per_rotor_N": round(hover, 6),
-        "state_finite": finite,
-        **_timing_extra(warm, times),
-    }
-
-
-# --- Figure 2: the training environment ----------------------------------------------------
-def bench_env(env_cfg, num_envs: int, steps: int, scan_length: int, sharding, seed: int) -> dict:
-    """Steps/s of the wrapped LandingEnv under jit with uniform random actions."""
-    base_env = landing_env.LandingEnv(env_cfg)
-    env = wrappers.wrap_for_training(base_env, episode_length=env_cfg.episode_length)
-    physics_per_env_step = env_cfg.control_steps * base_env.physics.n_substeps
-
-    keys = jax.device_put(jax.random.split(jax.random.PRNGKey(seed), num_envs), sharding)
-    t = time.perf_counter()
-    state = jax.block_until_ready(jax.jit(env.reset, out_shardings=sharding)(keys))
-    reset_s = time.perf_counter() - t
-
-    def rollout(carry):
-        state, key = carry
-
-        def body(c, _):
-            s, k = c
-            k, ka = jax.random.split(k)
-            action = jax.random.uniform(ka, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            s = env.step(s, action)
-            return (s, k), jnp.sum(s.done)
-
-        (state, key), dones = jax.lax.scan(body, (state, key), None, length=scan_length)
-        return state, key, jnp.sum(dones)
-
-    replicated = NamedSharding(sharding.mesh, PartitionSpec())
-    jitted = jax.jit(
-        rollout, in_shardings=((sharding, replicated),),
-        out_shardings=(sharding, replicated, replicated), donate_argnums=0,
-    )
-    finished = []
-
-    def fn(carry):
-        state, key, n_done = jitted(carry[:2])
-        finished.append(n_done)
-        return state, key
-
-    carry = (state, jax.device_put(jax.random.PRNGKey(seed + 1), replicated))
-    carry, warm, times = _time_calls(fn, carry, steps)
-    total = sum(times)
-    env_sps = num_envs * scan_length * steps / total
-    episodes = int(sum(int(x) for x in finished[1:]))
-    return {
-        "value": env_sps * physics_per_env_step,
-        "unit": "physics steps/s",
-        "control_steps_per_s": env_sps * env_cfg.control_steps,
-        "env_steps_per_s": env_sps,
-        "env_steps_per_call": scan_length,
-        "physics_steps_per_env_step": physics_per_env_step,
-        "control_steps_per_env_step": env_cfg.control_steps,
-        "episodes_finished_in_timed_calls": episodes,
-        "reset_compile_and_run_s": round(reset_s, 4),
-        **_timing_extra(warm, times),
-    }
-
-
-# --- Figure 3: Brax PPO ----------------------------------------------------------------------
-def ppo_batch(num_envs: int, preset_minibatches: int, unrolls_per_update: int) -> tuple[int, int]:
-    """(batch_size, num_minibatches) with batch_size * num_minibatches = num_envs * k.
-
-    Every update then consumes exactly ``k`` unrolls of every environment (k = 1: one
-    unroll, as MuJoCo Playground's 8192 envs x 256 x 32). The preset's minibatch count is
-    kept when it divides num_envs * k, else the largest common divisor of the two is used.
-    """
-    trajectories = num_envs * unrolls_per_update
-    minibatches = int(np.gcd(preset_minibatches, trajectories))
-    return trajectories // minibatches, minibatches
-
-
-def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
-    """PPO (``training.train``) training env steps/s, compiling left out, and compile time."""
-    ppo_preset = base_cfg.ppo
-    batch_size, minibatches = ppo_batch(num_envs, ppo_preset.num_minibatches, args.unrolls_per_update)
-    with tempfile.TemporaryDirectory(prefix="mjx_landing_bench_") as run_dir:
-        cfg = dataclasses.replace(
-            base_cfg,
-            ppo=dataclasses.replace(ppo_preset, num_envs=num_envs, num_timesteps=args.train_timesteps,
-                                    batch_size=batch_size, num_minibatches=minibatches),
-            eval_episodes=args.eval_episodes or base_cfg.eval_episodes,
-            target_success=None, out=run_dir, devices=devices, compile_cache=args.compile_cache,
-            seed=args.seed, checkpoint_every=0.0,
-        )
-        t = time.perf_counter()
-        result = training.train(cfg, stream=sys.stderr)
-        wall = time.perf_counter() - t
-    if result.stopped_by is not None:  # Ctrl-C or SIGTERM stopped the run: the figure is void
-        raise KeyboardInterrupt
-    summary = result.summary
-    p = cfg.ppo
-    return {
-        "value": summary["env_steps_per_s"],
-        "unit": "env steps/s",
-        "devices": summary["device"]["count"],
-        "physics_steps_per_s": summary["env_steps_per_s"] * cfg.env.control_steps
-        * config_lib.substeps(cfg.env.control_dt, cfg.env.physics_dt),
-        "compile_s": summary["compile_s"],
-        "train_s": summary["train_s"],
-        "compiling_calls": summary["compiling_calls"],
-        "env_steps_trained": result.steps,
-        "train_wall_s": round(wall, 3),
-        "batch_size": p.batch_size,
-        "num_minibatches": p.num_minibatches,
-        "unroll_length": p.unroll_length,
-        "num_updates_per_batch": p.num_updates_per_batch,
-        "unrolls_per_update": args.unrolls_per_update,
-        "hidden_sizes": list(p.hidden_sizes),
-        "eval_episodes": cfg.eval_episodes,
-        "stepped_envs": num_envs + cfg.eval_episodes * (len(cfg.env.tasks) + 1),
-        "compile_cache": cfg.compile_cache or None,
-    }
-
-
-def bench_time_to_target(args) -> list[dict]:
-    """``train.py`` once per seed (a subprocess each, as a user runs it, ``--train-args``
-    added); each seed's summary.json figures. ``--cold``: each run compiles into an empty
-    cache of its own; otherwise they share ``--compile-cache`` (the first fills it)."""
-    import shlex
-
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="mjx_landing_ttt_") as tmp:
-        for seed in args.seeds:
-            out = os.path.join(tmp, f"seed{seed}")
-            cache = os.path.join(tmp, f"cache{seed}") if args.cold else args.compile_cache
-            cmd = [sys.executable, str(C.ROOT / "train.py"), "--seed", str(seed),
-                   "--out", out, "--compile-cache", cache, *shlex.split(args.train_args)]
-            log(f"time to target, seed {seed}: {' '.join(cmd[1:])}")
-            t = time.perf_counter()
-            proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr)
-            wall = time.perf_counter() - t
-            if proc.returncode != 0:
-                rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
-                continue
-            with open(os.path.join(out, "summary.json")) as f:
-                summary = json.load(f)
-            rows.append({**summary, "process_wall_s": round(wall, 2), "cold_cache": bool(args.cold)})
-            if args.keep:  # the run folder, without its checkpoints
-                keep = os.path.join(args.keep, f"seed{seed}")
-                shutil.rmtree(keep, ignore_errors=True)
-                shutil.copytree(out, keep, ignore=shutil.ignore_patterns("checkpoints", ".lock"))
-    return rows
 
 
 # --- Driver -------------------------------------------------------------------------------------
@@ -425,109 +188,118 @@ def main(argv=None) -> int:
         return 130
 
 
+def measure(figure: str, args, base_cfg, env_cfg, num_envs: int, n_dev: int, sharding) -> dict:
+    """One figure at one batch and device count: its result dict (``value``, ``unit``, ...)."""
+    if figure == "train":
+        return {**bench_train(base_cfg, num_envs, args, n_dev), "matmul_precision": "highest"}
+    physics_per_env_step = env_cfg.control_steps * config_lib.substeps(env_cfg.control_dt, env_cfg.physics_dt)
+    with jax.default_matmul_precision(args.matmul_precision):
+        if figure == "raw":
+            res = bench_raw(env_cfg, num_envs, args.steps, args.scan_length * physics_per_env_step, sharding)
+        else:
+            res = bench_env(env_cfg, num_envs, args.steps, args.scan_length, sharding, args.seed)
+    return {**res, "matmul_precision": args.matmul_precision}
+
+
+def failed(report, figure: str, num_envs: int, error: BaseException | str) -> None:
+    """The line of a figure that could not be measured: a configuration it rejects or an
+    XLA out-of-memory (anything else stops the sweep)."""
+    if isinstance(error, BaseException) and not isinstance(error, ConfigError):
+        if not is_out_of_memory(error):
+            raise error
+        detail = str(error).splitlines()[0][:300]
+        log(f"{figure} @ {num_envs}: out of memory: {detail}")
+        report.emit(figure, num_envs, None, UNITS[figure], error="out of memory", detail=detail)
+    else:
+        report.emit(figure, num_envs, None, UNITS[figure], error=str(error))
+    _free()
+
+
+def ratios(report, num_envs: int, rates: dict, figures, env_cfg) -> None:
+    """The ratios of one batch's figures: env over raw, training over env."""
+    if "env" in rates and "train" in rates:
+        env_sps = rates["env"] / (env_cfg.control_steps * config_lib.substeps(env_cfg.control_dt, env_cfg.physics_dt))
+        report.emit("train_over_env", num_envs, rates["train"] / env_sps,
+                    "ratio of env steps/s (training / env alone)", train_env_steps_per_s=rates["train"],
+                    env_env_steps_per_s=env_sps,
+                    note="training also steps the evaluation's episodes beside the batch")
+    if "raw" in figures and "env" in figures:
+        unit = "ratio of physics steps/s (env / raw)"
+        if "raw" in rates and "env" in rates:
+            report.emit("env_over_raw", num_envs, rates["env"] / rates["raw"], unit,
+                        env_physics_steps_per_s=rates["env"], raw_physics_steps_per_s=rates["raw"])
+        else:
+            report.emit("env_over_raw", num_envs, None, unit, error="raw or env figure missing")
+
+
+def scaling(report, args, train_rates: dict) -> None:
+    """Each further device count's training rate over the first count's, per batch."""
+    base = args.devices[0]
+    for num_envs in args.num_envs:
+        for n_dev in args.devices[1:]:
+            rate, ref = train_rates.get((num_envs, n_dev)), train_rates.get((num_envs, base))
+            extra = {"train_env_steps_per_s": rate, "reference_devices": base,
+                     "reference_train_env_steps_per_s": ref}
+            unit = f"x the {base}-device train rate"
+            if rate is None or ref is None:
+                report.emit("train_scaling", num_envs, None, unit, devices=n_dev,
+                            error="a train figure is missing", **extra)
+                continue
+            report.emit("train_scaling", num_envs, rate / ref, unit, devices=n_dev, ideal=n_dev / base,
+                        efficiency=(rate / ref) / (n_dev / base), **extra)
+
+
+def time_to_target(report, args) -> None:
+    """Each seed's summary.json figures, then their median (None unless every seed reached it)."""
+    rows = bench_time_to_target(args)
+    for row in rows:
+        report.emit("time_to_target", row.get("num_envs"), row.get("time_to_target_s"), "s",
+                    **{k: v for k, v in row.items() if k not in ("num_envs", "device", "versions")})
+    reached = [r["time_to_target_s"] for r in rows if r.get("target_reached")]
+    report.emit("time_to_target_median", rows[0].get("num_envs") if rows else None,
+                statistics.median(reached) if rows and len(reached) == len(rows) else None, "s",
+                seeds=args.seeds, reached=len(reached), cold_cache=bool(args.cold),
+                per_seed=[r.get("time_to_target_s") for r in rows], train_args=args.train_args)
+
+
 def sweep(args) -> int:
-    """Measures every figure of ``args`` at every batch and device count, printing each line."""
+    """Measures every figure of ``args`` at every batch and device count, printing each
+    line, then the ratios, the device scaling and the time to target."""
     base_cfg = config_lib.PRESETS[args.preset]
     env_cfg = config_lib.shaping_discount_of(base_cfg.env, base_cfg.ppo.discounting)
     report = Reporter(args.out, args.devices[0])
     log(f"{' / '.join(map(str, args.devices))} x {jax.devices()[0].device_kind} "
         f"({jax.default_backend()}), figures {args.figures}, num_envs {args.num_envs}")
-    failures = 0
     train_rates = {}  # (num_envs, devices) -> train env steps/s
-
     for n_dev in args.devices:
         sharding = batch_sharding(n_dev)
         report.devices_used = n_dev
         for num_envs in args.num_envs:
             rates = {}
             for figure in (f for f in args.figures if f != "time-to-target"):
-                extra_common = {}
                 if figure in ("raw", "env") and num_envs % n_dev:
-                    report.emit(figure, num_envs, None, UNITS[figure],
-                                error=f"num_envs not divisible by {n_dev} devices")
-                    failures += 1
+                    failed(report, figure, num_envs, f"num_envs not divisible by {n_dev} devices")
                     continue
                 log(f"{figure} @ {num_envs} envs on {n_dev} device(s) ...")
                 try:
-                    if figure == "raw":
-                        with jax.default_matmul_precision(args.matmul_precision):
-                            res = bench_raw(env_cfg, num_envs, args.steps,
-                                            args.scan_length * env_cfg.control_steps
-                                            * round(env_cfg.control_dt / env_cfg.physics_dt), sharding)
-                        extra_common["matmul_precision"] = args.matmul_precision
-                    elif figure == "env":
-                        with jax.default_matmul_precision(args.matmul_precision):
-                            res = bench_env(env_cfg, num_envs, args.steps, args.scan_length, sharding,
-                                            args.seed)
-                        extra_common["matmul_precision"] = args.matmul_precision
-                    else:
-                        res = bench_train(base_cfg, num_envs, args, n_dev)
-                        extra_common["matmul_precision"] = "highest"
-                except config_lib.ConfigError as e:
-                    report.emit(figure, num_envs, None, UNITS[figure], error=str(e))
-                    failures += 1
-                    _free()
+                    res = measure(figure, args, base_cfg, env_cfg, num_envs, n_dev, sharding)
+                except Exception as e:  # noqa: BLE001 -- failed() re-raises all but OOM and config errors
+                    failed(report, figure, num_envs, e)
                     continue
-                except Exception as e:  # noqa: BLE001 -- only out-of-memory is absorbed
-                    if not is_out_of_memory(e):
-                        raise
-                    log(f"{figure} @ {num_envs}: out of memory: {str(e).splitlines()[0][:300]}")
-                    report.emit(figure, num_envs, None, UNITS[figure], error="out of memory",
-                                detail=str(e).splitlines()[0][:300])
-                    failures += 1
-                    _free()
-                    continue
-                value, unit = res.pop("value"), res.pop("unit")
-                devices = res.pop("devices", None)
-                compile_s = res.get("compile_s")
-                report.emit(figure, num_envs, value, unit, devices=devices, **extra_common, **res)
+                value, unit, devices = res.pop("value"), res.pop("unit"), res.pop("devices", None)
+                report.emit(figure, num_envs, value, unit, devices=devices, **res)
                 rates[figure] = value
                 if figure == "train":
                     train_rates[(num_envs, n_dev)] = value
-                    report.emit("train_compile", num_envs, compile_s, "s", devices=devices,
+                    report.emit("train_compile", num_envs, res.get("compile_s"), "s", devices=devices,
                                 method="JAX's compile events: tracing, lowering, XLA (cache reads included)",
                                 compiling_calls=res["compiling_calls"])
                 _free()
-            if "env" in rates and "train" in rates:
-                env_sps = rates["env"] / (env_cfg.control_steps * config_lib.substeps(env_cfg.control_dt, env_cfg.physics_dt))
-                report.emit("train_over_env", num_envs, rates["train"] / env_sps,
-                            "ratio of env steps/s (training / env alone)", train_env_steps_per_s=rates["train"],
-                            env_env_steps_per_s=env_sps,
-                            note="training also steps the evaluation's episodes beside the batch")
-            if "raw" in args.figures and "env" in args.figures:
-                if "raw" in rates and "env" in rates:
-                    report.emit("env_over_raw", num_envs, rates["env"] / rates["raw"],
-                                "ratio of physics steps/s (env / raw)",
-                                env_physics_steps_per_s=rates["env"], raw_physics_steps_per_s=rates["raw"])
-                else:
-                    report.emit("env_over_raw", num_envs, None, "ratio of physics steps/s (env / raw)",
-                                error="raw or env figure missing")
+            ratios(report, num_envs, rates, args.figures, env_cfg)
     if len(args.devices) > 1 and "train" in args.figures:
-        base = args.devices[0]
-        for num_envs in args.num_envs:
-            for n_dev in args.devices[1:]:
-                rate, ref = train_rates.get((num_envs, n_dev)), train_rates.get((num_envs, base))
-                extra = {"train_env_steps_per_s": rate, "reference_devices": base,
-                         "reference_train_env_steps_per_s": ref}
-                if rate is None or ref is None:
-                    report.emit("train_scaling", num_envs, None, f"x the {base}-device train rate",
-                                devices=n_dev, error="a train figure is missing", **extra)
-                    continue
-                report.emit("train_scaling", num_envs, rate / ref, f"x the {base}-device train rate",
-                            devices=n_dev, ideal=n_dev / base,
-                            efficiency=(rate / ref) / (n_dev / base), **extra)
+        scaling(report, args, train_rates)
     if "time-to-target" in args.figures:
-        rows = bench_time_to_target(args)
-        for row in rows:
-            report.emit("time_to_target", row.get("num_envs"), row.get("time_to_target_s"), "s",
-                        **{k: v for k, v in row.items() if k not in ("num_envs", "device", "versions")})
-        reached = [r["time_to_target_s"] for r in rows if r.get("target_reached")]
-        report.emit("time_to_target_median", rows[0].get("num_envs") if rows else None,
-                    statistics.median(reached) if len(reached) == len(rows) and rows else None, "s",
-                    seeds=args.seeds, reached=len(reached), cold_cache=bool(args.cold),
-                    per_seed=[r.get("time_to_target_s") for r in rows], train_args=args.train_args)
-    if failures:
-        log(f"{failures} figure(s) failed; see their 'error' lines")
+        time_to_target(report, args)
     return 0  # a figure that failed is reported in its line; the sweep itself completed
 
 

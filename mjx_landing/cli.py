@@ -14,7 +14,8 @@ import sys
 import tyro
 
 from mjx_landing import quiet
-from mjx_landing.config import PRESETS, ConfigError, TrainConfig, check_ranges, train_config_from_dict
+from mjx_landing.config import PRESETS, EvalConfig, TrainConfig, train_config_from_dict
+from mjx_landing.validation import ConfigError, check_ranges
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes, tyro.conf.FlagConversionOff)
 INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT), as shells report it
@@ -255,10 +256,10 @@ def eval_main(argv) -> int:
 
             video.choose_gl_backend()
         quiet.import_mjx()
-        from mjx_landing import evaluation, inference
+        from mjx_landing import eval_inputs, evaluation, inference
 
         try:
-            cfg = parse(evaluation.EvalConfig, argv, "eval.py")
+            cfg = parse(EvalConfig, argv, "eval.py")
         except ValueError as e:
             return fail(str(e))
         for path, is_dir, flag in ((cfg.json, False, "--json"), (cfg.plots, True, "--plots"),
@@ -269,7 +270,7 @@ def eval_main(argv) -> int:
                 return fail(f"{flag}: {why}")
         try:
             evaluation.evaluate(cfg)
-        except (inference.PolicyFileError, evaluation.EvalInputError) as e:
+        except (inference.PolicyFileError, eval_inputs.EvalInputError) as e:
             return fail(str(e))
     except KeyboardInterrupt:
         return _interrupted("; nothing written")

@@ -101,49 +101,6 @@ class EnvConfig:
                 object.__setattr__(self, name, (float(value), float(value)))
 
 
-def check_ranges(config: EnvConfig) -> None:
-    """Raises ValueError (one line, naming the flag) for randomisation and start-pose
-    ranges that ``randomize.draw`` cannot draw from. Pure Python: the command line checks
-    it before JAX is imported."""
-    def rng(name, value, low=-math.inf, integer=False, positive=False):
-        if value is None:
-            return
-        text = " ".join(map(str, value))
-        if (len(value) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in value)
-                or (integer and not all(float(x).is_integer() for x in value))):
-            kind = "integers" if integer else "numbers"
-            raise ValueError(f"--{name.replace('_', '-')} must be two {kind} LOW HIGH, got {text}")
-        if value[0] > value[1]:
-            raise ValueError(f"--{name.replace('_', '-')} {text}: the range's low end is above its high end")
-        if value[0] < low or (positive and value[0] <= 0):
-            bound = "positive" if positive else f">= {low:g}"
-            raise ValueError(f"--{name.replace('_', '-')} {text}: must be {bound}")
-
-    c = config
-    rng("start_radius", c.start_radius, positive=True)
-    rng("start_elevation", c.start_elevation, low=-math.pi / 2)
-    if c.start_elevation[1] > math.pi / 2:
-        raise ValueError("--start-elevation must lie within [-pi/2, pi/2] rad")
-    rng("start_azimuth", c.start_azimuth)
-    rng("action_delay", c.action_delay, low=0, integer=True)
-    rng("obs_noise_pos", c.obs_noise_pos, low=0)
-    rng("obs_noise_vel", c.obs_noise_vel, low=0)
-    rng("mass_scale", c.mass_scale, positive=True)
-    rng("thrust_scale", c.thrust_scale, positive=True)
-    rng("wheel_friction", c.wheel_friction, positive=True)
-    rng("command_change_steps", c.command_change_steps, low=0, integer=True)
-    if c.task_box is not None:
-        if len(c.task_box) != 2:
-            raise ValueError("--task-box must be V_LOW V_HIGH W_LOW W_HIGH (m/s, rad/s)")
-        rng("task_box", c.task_box[0])
-        rng("task_box", c.task_box[1])
-        if any(c.task_jitter):
-            raise ValueError("--task-box and --task-jitter exclude each other: the box replaces "
-                             "the tasks and their jitter")
-    if not (isinstance(c.command_change_prob, (int, float)) and 0.0 <= c.command_change_prob <= 1.0):
-        raise ValueError(f"--command-change-prob must lie within [0, 1], got {c.command_change_prob}")
-
-
 ACTIVATIONS = ("relu", "tanh", "swish")
 """Hidden-layer activations a policy may use (``PPOConfig.activation``)."""
 
@@ -233,6 +190,68 @@ class TrainConfig:
     after every training step. Each finished evaluation prints a line too."""
     compile_cache: str = "~/.cache/mjx_landing/jax"
     """JAX persistent compilation cache ('' to disable)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """``eval.py``: evaluation of an exported policy (``mjx_landing.evaluation``)."""
+
+    policy: str = "policies/landing.npz"
+    """Path of the policy.npz to evaluate."""
+    episodes: int | None = None
+    """Episodes per task, each with its own random start deviation (default 32; with
+    --suite, the suite's: robust 32, robust-ci 8)."""
+    tasks: str | None = None
+    """Tasks as "v,w;v,w" (m/s, rad/s); default: the 9 training tasks and the unseen one
+    (with --suite: the suite's tasks for every condition but the task grid)."""
+    suite: str | None = None
+    """Run a suite of conditions, a table row each, instead of one: "robust" (issue 15:
+    nominal, wide start poses, delay 1 and 2, noise 0.05, mass 0.8 and 1.2, thrust 0.9 and
+    1.1, friction 0.5, a command change, a grid over the task box; sized for a GPU) or
+    "robust-ci" (the same conditions on 3 tasks, 8 episodes, a 3 x 3 grid: what CI runs on
+    a CPU). --json writes every condition's per-task rows, --plots a summary PNG."""
+    conditions: str | None = None
+    """With --suite: the conditions to run, comma-separated (default: all of the suite's)."""
+    seed: int = 0
+    """PRNG seed of the start deviations."""
+    json: str | None = None
+    """Write the per-task results to this JSON file (with --suite: every condition's, see
+    mjx_landing/suite.py)."""
+    plots: str | None = None
+    """Write top-view trajectory plots (paper Fig. 5) into this folder (with --suite: the
+    summary PNG, SUITE_suite.png)."""
+    episode_length: int | None = None
+    """Policy steps per episode (T_max); default: the policy's training value."""
+    grid: str | None = None
+    """Evaluate a grid of tasks instead of --tasks: "V0:V1:N,W0:W1:M" is N speeds from V0 to
+    V1 m/s by M turn rates from W0 to W1 rad/s; "default" is 0:0.4:9,-1:1:9 (training covers
+    0.1-0.3 m/s, +-0.785 rad/s). Writes a success heatmap and its data (--grid-out). With
+    --suite: the grid of its task-grid condition."""
+    grid_out: str = "success_grid"
+    """Path prefix of the --grid results: PREFIX.png (heatmap) and PREFIX.json."""
+    start_radius: str | None = None
+    """Start distance from the landing-area centre, m: "R", or "R0:R1" drawn uniformly per
+    episode (default: the training value); the start deviation is added as in training."""
+    start_elevation: str | None = None
+    """Start elevation angle, rad: "E" or a uniform range "E0:E1" (default: training's)."""
+    start_azimuth: str | None = None
+    """Start azimuth from +x, rad: "A" or a uniform range "A0:A1" (default: training's)."""
+    action_delay: int = 0
+    """Latency K in policy steps: the action applied at step t is the one the policy computed
+    at step t-K; before that, zero offsets (hold position). (EnvConfig.action_delay (K, K).)"""
+    obs_noise: float = 0.0
+    """Standard deviation of Gaussian noise on the relative position (m) and velocity (m/s)
+    observations, drawn anew every policy step; the task command stays exact.
+    (EnvConfig.obs_noise_pos and obs_noise_vel (SIGMA, SIGMA).)"""
+    video: str | None = None
+    """Render the first episode of each task into this MP4 (camera 'follow', tracking the
+    UGV). MUJOCO_GL picks the OpenGL backend; unset: egl on a GPU machine, osmesa on a CPU."""
+    video_width: int = 640
+    """Video frame width, pixels (even)."""
+    video_height: int = 480
+    """Video frame height, pixels (even)."""
+    compile_cache: str = "~/.cache/mjx_landing/jax"
+    """JAX persistent compilation cache ('' to disable): a repeated evaluation skips XLA."""
 
 
 def _paper() -> TrainConfig:
@@ -349,119 +368,6 @@ def shaping_discount_of(env: EnvConfig, ppo_discount: float = PAPER_DISCOUNT) ->
     if env.shaping_discount is not None:
         return env
     return dataclasses.replace(env, shaping_discount=ppo_discount)
-
-
-# --- Validation ------------------------------------------------------------------------
-class ConfigError(ValueError):
-    """A configuration a run cannot start with; its message is one line for the user."""
-
-
-def distributed_requested(cfg: TrainConfig) -> bool:
-    """True when ``cfg`` asks for a multi-process run (jax.distributed.initialize)."""
-    return bool(cfg.distributed or cfg.coordinator or cfg.num_processes is not None
-                or cfg.process_id is not None)
-
-
-def check_launch(cfg: TrainConfig) -> None:
-    """ConfigError for multi-host settings that cannot work (needs no JAX backend)."""
-    if cfg.coordinator is not None:
-        host, sep, port = cfg.coordinator.rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"--coordinator must be HOST:PORT (process 0's address and a free "
-                              f"port, e.g. 10.0.0.1:1234), got {cfg.coordinator!r}")
-    if cfg.num_processes is not None and cfg.num_processes < 1:
-        raise ConfigError(f"--num-processes must be at least 1, got {cfg.num_processes}")
-    if cfg.process_id is not None and cfg.process_id < 0:
-        raise ConfigError(f"--process-id must be 0 or more, got {cfg.process_id}")
-    if (cfg.process_id is not None and cfg.num_processes is not None
-            and cfg.process_id >= cfg.num_processes):
-        raise ConfigError(f"--process-id {cfg.process_id} must be below --num-processes "
-                          f"{cfg.num_processes} (ids run from 0)")
-    if cfg.distributed:
-        return  # JAX detects whatever is left unset
-    launch = {"--coordinator": cfg.coordinator, "--num-processes": cfg.num_processes,
-              "--process-id": cfg.process_id}
-    missing = [flag for flag, value in launch.items() if value is None]
-    if distributed_requested(cfg) and missing:
-        given = [flag for flag in launch if flag not in missing]
-        raise ConfigError(f"{' and '.join(given)} given without {' and '.join(missing)}: a "
-                          "multi-host run needs all three (or --distributed True to let JAX "
-                          "detect the rest from the cluster)")
-
-
-def _positive(value) -> bool:
-    return value > 0 and math.isfinite(value)
-
-
-def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) -> None:
-    """ConfigError for settings the trainer would reject with an assertion or worse.
-
-    ``local_devices``: devices this process sees; ``processes``: processes in the run.
-    """
-    p, e = cfg.ppo, cfg.env
-    flag = lambda name: "--" + name.replace("_", "-")
-    for name in ("num_envs", "num_timesteps", "unroll_length", "batch_size", "num_minibatches",
-                 "num_updates_per_batch"):
-        if getattr(p, name) <= 0:
-            raise ConfigError(f"{flag(name)} must be positive, got {getattr(p, name)}")
-    if cfg.eval_episodes < 1:
-        raise ConfigError(f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")
-    if cfg.devices is not None and cfg.devices < 1:
-        raise ConfigError(f"--devices must be at least 1, got {cfg.devices}")
-    if cfg.devices is not None and cfg.devices > local_devices:
-        raise ConfigError(f"--devices {cfg.devices} asked for, but only {local_devices} "
-                          f"{backend} device(s) are visible")
-    n_dev = device_count(cfg, local_devices, processes)
-    over = f"{n_dev} devices"
-    if processes > 1:
-        over += f" ({n_dev // processes} per process x {processes} processes)"
-    if p.num_envs % n_dev:
-        raise ConfigError(f"--num-envs {p.num_envs} does not divide evenly over {over}")
-    if (p.batch_size * p.num_minibatches) % p.num_envs:
-        raise ConfigError(f"--batch-size x --num-minibatches ({p.batch_size} x {p.num_minibatches}) "
-                          f"must be a multiple of --num-envs {p.num_envs}")
-    if p.batch_size % n_dev:  # each device's share is split into num_minibatches
-        raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {over}")
-    eval_envs = cfg.eval_episodes * (len(e.tasks) + 1)
-    if eval_envs % n_dev:
-        raise ConfigError(f"--eval-episodes {cfg.eval_episodes} x {len(e.tasks) + 1} tasks "
-                          f"({eval_envs} episodes) does not divide evenly over {over}")
-    if p.activation not in ACTIVATIONS:
-        raise ConfigError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {p.activation!r}")
-    if any(h <= 0 for h in p.hidden_sizes):
-        raise ConfigError(f"--hidden-sizes must be positive, got {' '.join(map(str, p.hidden_sizes))}")
-    if not _positive(p.learning_rate):
-        raise ConfigError(f"--learning-rate must be a positive number, got {p.learning_rate}")
-    if not 0 < p.discounting <= 1:
-        raise ConfigError(f"--discounting must be in (0, 1], got {p.discounting}")
-    if cfg.target_success is not None and not 0 <= cfg.target_success <= 1:
-        raise ConfigError(f"--target-success must be a fraction in [0, 1], got {cfg.target_success}")
-    for name in ("checkpoint_every", "progress_seconds"):
-        if not (getattr(cfg, name) >= 0 and math.isfinite(getattr(cfg, name))):
-            raise ConfigError(f"{flag(name)} must be 0 or more seconds, got {getattr(cfg, name)}")
-    if e.episode_length <= 0:
-        raise ConfigError(f"--episode-length must be positive, got {e.episode_length}")
-    for name in ("control_steps", "landing_steps"):
-        if getattr(e, name) < 1:
-            raise ConfigError(f"{flag(name)} must be at least 1, got {getattr(e, name)}")
-    for name in ("physics_dt", "control_dt", "action_limit", "boundary"):
-        if not _positive(getattr(e, name)):
-            raise ConfigError(f"{flag(name)} must be a positive number, got {getattr(e, name)}")
-    if substeps(e.control_dt, e.physics_dt) is None:
-        raise ConfigError(f"--physics-dt {e.physics_dt} must divide --control-dt {e.control_dt} into whole steps")
-    if not e.tasks:
-        raise ConfigError("--tasks holds no task: give speed and turn rate pairs, e.g. --tasks 0.1 0 0.2 0.5")
-    if not all(math.isfinite(x) for task in e.tasks for x in task):
-        raise ConfigError(f"--tasks must be finite numbers, got {e.tasks}")
-    if not all(x >= 0 and math.isfinite(x) for x in e.task_jitter):
-        raise ConfigError(f"--task-jitter must be two numbers >= 0 (m/s, rad/s), got "
-                          f"{' '.join(map(str, e.task_jitter))}")
-
-
-def device_count(cfg: TrainConfig, local_devices: int, processes: int) -> int:
-    """Devices the run trains on, over all processes."""
-    per_process = local_devices if cfg.devices is None else min(cfg.devices, local_devices)
-    return per_process * processes
 
 
 def substeps(control_dt: float, physics_dt: float) -> int | None:

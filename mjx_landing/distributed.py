@@ -2,7 +2,8 @@
 
 import jax
 
-from mjx_landing.config import ConfigError, TrainConfig, check_launch, distributed_requested
+from mjx_landing.config import TrainConfig
+from mjx_landing.validation import ConfigError, check_launch, distributed_requested
 
 
 def initialize(cfg: TrainConfig) -> bool:

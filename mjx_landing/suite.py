@@ -38,9 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_landing import compat, files, inference, randomize
-from mjx_landing import constants as C
+from mjx_landing import cache, compat, eval_inputs, figures, files, inference, randomize
 from mjx_landing import evaluation as E
+from mjx_landing.config import EvalConfig
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
 TASK_BOX = ((0.0, 0.4), (-1.0, 1.0))  # (v m/s, w rad/s): the robust preset's task box
@@ -99,11 +99,11 @@ FAILURES = ("collided", "out_of_bounds", "timed_out")
 SINGLE_CONDITION_FLAGS = ("start_radius", "start_elevation", "start_azimuth", "video")
 
 
-def select(cfg: "E.EvalConfig") -> tuple[Suite, list[Condition]]:
+def select(cfg: EvalConfig) -> tuple[Suite, list[Condition]]:
     """The suite and conditions ``cfg`` names; EvalInputError (one line) if it names none."""
     suite = SUITES.get(cfg.suite)
     if suite is None:
-        raise E.EvalInputError(f"unknown --suite {cfg.suite!r}; choose from {', '.join(SUITES)}")
+        raise eval_inputs.EvalInputError(f"unknown --suite {cfg.suite!r}; choose from {', '.join(SUITES)}")
     if cfg.conditions is None:
         return suite, list(suite.conditions)
     by_name = {c.name: c for c in suite.conditions}
@@ -111,17 +111,17 @@ def select(cfg: "E.EvalConfig") -> tuple[Suite, list[Condition]]:
     unknown = [n for n in names if n not in by_name]
     if unknown or not names:
         what = f"unknown --conditions name {unknown[0]!r}" if unknown else "--conditions names none"
-        raise E.EvalInputError(f"{what}; choose from {', '.join(by_name)}")
+        raise eval_inputs.EvalInputError(f"{what}; choose from {', '.join(by_name)}")
     return suite, [by_name[n] for n in dict.fromkeys(names)]
 
 
-def check_flags(cfg: "E.EvalConfig") -> None:
+def check_flags(cfg: EvalConfig) -> None:
     """EvalInputError for single-condition flags, which a suite sets itself."""
     given = [f for f in SINGLE_CONDITION_FLAGS if getattr(cfg, f) is not None]
     given += [f for f in ("action_delay", "obs_noise") if getattr(cfg, f)]
     if given:
         flag = "--" + given[0].replace("_", "-")
-        raise E.EvalInputError(f"{flag} does not combine with --suite, which sets each condition itself")
+        raise eval_inputs.EvalInputError(f"{flag} does not combine with --suite, which sets each condition itself")
 
 
 def summary(rows: list[dict]) -> dict:
@@ -156,52 +156,15 @@ def _jsonable(value):
     return [_jsonable(v) for v in value] if isinstance(value, (list, tuple)) else value
 
 
-def plot_summary(path: pathlib.Path, suite_name: str, results: list[dict], episodes: int,
-                 training_box, training_tasks) -> pathlib.Path:
-    """Mean and worst success per condition (bars), beside the task grid's heatmap."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    grid = next((r for r in results if "grid" in r), None)
-    fig, axes = plt.subplots(1, 2 if grid else 1, figsize=(14 if grid else 7, 0.35 * len(results) + 2.5),
-                             squeeze=False)
-    ax = axes[0][0]
-    y = np.arange(len(results))[::-1]
-    mean = [r["summary"]["success_mean_pct"] for r in results]
-    worst = [r["summary"]["success_worst_pct"] for r in results]
-    ax.barh(y + 0.2, mean, height=0.4, color="tab:blue", label="mean over tasks")
-    ax.barh(y - 0.2, worst, height=0.4, color="tab:orange", label="worst task")
-    ax.set_yticks(y, [r["name"] for r in results])
-    ax.set_xlim(0, 100)
-    ax.set_xlabel("landing success %")
-    ax.axvline(80, color="grey", ls=":", lw=1)
-    ax.grid(axis="x", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
-    ax.set_title(f"suite {suite_name}: {episodes} episode(s) per task", fontsize=9)
-    if grid:
-        g = grid["grid"]
-        E.draw_success_grid(fig, axes[0][1], g["speeds_mps"], g["turn_rates_radps"], g["success_pct"],
-                            training_box, training_tasks, C.UNSEEN_TASK,
-                            f"task-grid: success, {episodes} episode(s) per cell")
-        axes[0][1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, frameon=False)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
-    plt.close(fig)
-    return path
-
-
-def run(cfg: "E.EvalConfig", stream=sys.stdout) -> list[dict]:
+def run(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     """Runs the suite ``cfg.suite`` (its ``cfg.conditions``) on ``cfg.policy``; prints the
     table, writes ``cfg.json`` and the summary PNG under ``cfg.plots``; returns the
     conditions as the JSON holds them."""
     suite, conditions = select(cfg)
     check_flags(cfg)
     episodes = cfg.episodes or suite.episodes
-    tasks = E.parse_tasks(cfg.tasks if cfg.tasks is not None else suite.tasks)
-    speeds, turn_rates = E.parse_grid(cfg.grid or suite.grid)
+    tasks = eval_inputs.parse_tasks(cfg.tasks if cfg.tasks is not None else suite.tasks)
+    speeds, turn_rates = eval_inputs.parse_grid(cfg.grid or suite.grid)
     grid_tasks = [(v, w) for v in speeds for w in turn_rates]
     policy = inference.load_policy(cfg.policy, expected_observation_size=len(OBSERVATION_NAMES))
     trained = E.env_config_of(policy)
@@ -231,7 +194,7 @@ def run(cfg: "E.EvalConfig", stream=sys.stdout) -> list[dict]:
     if chunk:
         print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time",
               file=stream, flush=True)
-    E.enable_compile_cache(cfg.compile_cache)
+    cache.enable(cfg.compile_cache)
     rollout = E.make_rollout_fn(env, policy, chunk=chunk,
                                 on_chunk=E.ChunkProgress(stream, chunk) if chunk else None)
     _, records, _ = rollout(task_arr, keys, domains)
@@ -260,7 +223,7 @@ def run(cfg: "E.EvalConfig", stream=sys.stdout) -> list[dict]:
         files.write_json(cfg.json, payload)
         print(f"wrote {cfg.json}", file=stream)
     if cfg.plots:
-        png = plot_summary(pathlib.Path(cfg.plots) / f"{suite.name}_suite.png", suite.name, results,
+        png = figures.plot_suite(pathlib.Path(cfg.plots) / f"{suite.name}_suite.png", suite.name, results,
                            episodes, trained.task_box, trained.tasks)
         print(f"wrote {png}", file=stream)
     return results

@@ -20,10 +20,11 @@ import time
 import jax
 import numpy as np
 
-from mjx_landing import checkpoints, compat, distributed, export, files, ppo, progress, randomize, runfolder, signals, wrappers
+from mjx_landing import cache, checkpoints, compat, distributed, export, files, ppo, progress, randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
-from mjx_landing.config import ConfigError, TrainConfig, check, shaping_discount_of
+from mjx_landing.config import TrainConfig, shaping_discount_of
+from mjx_landing.validation import ConfigError, check
 
 FIXED_ON_RESUME = {"ppo": ("hidden_sizes", "activation", "normalize_observations", "num_envs"),
                    "": ("eval_episodes",)}
@@ -76,13 +77,6 @@ def environments(cfg: TrainConfig):
     judge = landing_env.LandingEnv(judged, physics=env.physics, draws=randomize.nominal(cfg.env))
     wrap = lambda e: wrappers.wrap_for_training(e, cfg.env.episode_length)
     return env, wrap(env), wrap(judge)
-
-
-def enable_compile_cache(path: str) -> None:
-    """Turns on JAX's persistent compilation cache (compile time dominates short runs)."""
-    if path:
-        jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(path).expanduser()))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def device_info(devices: int) -> dict:
@@ -318,7 +312,7 @@ def open_folder(s: Setup, run_dir: pathlib.Path) -> None:
     compile cache on, config.json written, an earlier run's files in the folder removed."""
     if s.cfg.resume:
         check_resumable(s.cfg, run_dir)
-    enable_compile_cache(s.cfg.compile_cache)
+    cache.enable(s.cfg.compile_cache)
     if not s.lead:
         return
     files.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))

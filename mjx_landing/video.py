@@ -11,6 +11,7 @@ import ctypes.util
 import glob
 import math
 import os
+import pathlib
 import warnings
 
 import numpy as np
@@ -150,4 +151,31 @@ def render(path, mj_model, drone_qpos: int, episodes: list[dict], dt: float,
                 writer.close()
     finally:
         renderer.close()
+    return frames
+
+
+def write(cfg, env, tasks, records, qpos0, stream) -> int:
+    """Renders the first episode of each task of an evaluation (``cfg`` an EvalConfig, ``env``
+    its LandingEnv, ``records``/``qpos0`` its rollout's) into ``cfg.video``."""
+    from mjx_landing import models  # brings MuJoCo: only once MUJOCO_GL is settled
+
+    episodes = []
+    for i, (v, w) in enumerate(tasks):
+        b = i * cfg.episodes
+        steps = int(records["active"][:, b].sum())
+        extra = []
+        if cfg.action_delay:
+            extra.append(f"delay {cfg.action_delay}")
+        if cfg.obs_noise:
+            extra.append(f"noise {cfg.obs_noise:g}")
+        title = f"task v={v:.2f} m/s, w={w:+.2f} rad/s" + (f" ({', '.join(extra)})" if extra else "")
+        episodes.append({"qpos": np.concatenate([qpos0[b][None], records["qpos"][:steps, b]]),
+                         "title": title, "outcome": outcome(records, b)})
+    path = pathlib.Path(cfg.video)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    print(f"rendering {len(episodes)} episode(s) with MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}...",
+          file=stream, flush=True)
+    frames = render(path, models.load_model(env.config.physics_dt), env.physics.ids.drone_qpos,
+                          episodes, env.dt, cfg.video_width, cfg.video_height)
+    print(f"wrote {path} ({frames} frames, {frames * env.dt:.1f} s)", file=stream)
     return frames

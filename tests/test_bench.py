@@ -1,6 +1,6 @@
-"""The benchmark stops cleanly on Ctrl-C: the lines already printed stand, a one-line
-notice replaces the traceback (and the train figure's advice to resume a deleted temporary
-run folder), and the exit status is 130."""
+"""The benchmark: it stops cleanly on Ctrl-C (the lines already printed stand, a one-line
+notice replaces the traceback, exit status 130), and its time-to-target figure runs each
+seed through train.py and reports the median."""
 
 import json
 
@@ -26,3 +26,19 @@ def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, ca
     assert calls == [8, 16]  # nothing runs after the interrupt
     last = err.strip().splitlines()[-1]
     assert last.startswith("[bench] interrupted:") and "--resume" not in err
+
+
+def test_time_to_target_runs_each_seed_and_prints_the_median(capsys):
+    """Two smoke runs through train.py with a target of 0 (reached at the first evaluation):
+    a line per seed from its summary.json, then their median."""
+    from smoke_runs import CACHE
+
+    args = ["--figures", "time-to-target", "--seeds", "0", "1", "--compile-cache", CACHE,
+            "--train-args", "--preset smoke --target-success 0 --progress-seconds 0"]
+    assert bench.main(args) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    seeds = [r for r in rows if r["figure"] == "time_to_target"]
+    (median,) = [r for r in rows if r["figure"] == "time_to_target_median"]
+    assert [r["seed"] for r in seeds] == [0, 1]
+    assert all(r["target_reached"] and r["steps_to_target"] == 0 and r["value"] > 0 for r in seeds)
+    assert median["value"] == (seeds[0]["value"] + seeds[1]["value"]) / 2 and median["reached"] == 2

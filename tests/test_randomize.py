@@ -26,10 +26,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_landing import cli, evaluation, export, models, randomize, suite, wrappers
+from mjx_landing import cli, eval_inputs, evaluation, export, models, randomize, suite, wrappers
 from mjx_landing import constants as C
 from mjx_landing import physics as P
-from mjx_landing.config import PRESETS, EnvConfig, check_ranges, train_config_from_dict
+from mjx_landing.config import EvalConfig, PRESETS, EnvConfig, train_config_from_dict
+from mjx_landing.validation import check_ranges
 from mjx_landing.env import LandingEnv
 
 BATCH = 22
@@ -424,10 +425,10 @@ def test_suite_conditions_are_the_ends_of_the_robust_ranges():
     assert by["friction-0.5"] == {"wheel_friction": (e.wheel_friction[0],) * 2}
     assert by["command-change"] == {"command_change_prob": 1.0, "task_box": e.task_box}
     for s in suite.SUITES.values():  # the grids span the box
-        speeds, turn_rates = evaluation.parse_grid(s.grid)
+        speeds, turn_rates = eval_inputs.parse_grid(s.grid)
         assert (speeds[0], speeds[-1]) == e.task_box[0] and (turn_rates[0], turn_rates[-1]) == e.task_box[1]
     ci = suite.SUITES["robust-ci"]
-    assert ci.episodes >= 8 and len(evaluation.parse_tasks(ci.tasks)) == 3
+    assert ci.episodes >= 8 and len(eval_inputs.parse_tasks(ci.tasks)) == 3
 
 
 def _tiny_policy(path, env_config: EnvConfig):
@@ -453,7 +454,7 @@ def suite_run(tmp_path_factory):
             "--episode-length", "3", "--tasks", "0.2,0.5", "--grid", "0:0.2:2,0.5:0.5:1",
             "--json", str(d / "suite.json"), "--plots", str(d / "plots"), "--compile-cache", ""]
     stream = io.StringIO()
-    returned = evaluation.evaluate(cli.parse(evaluation.EvalConfig, argv, "eval.py"), stream=stream)
+    returned = evaluation.evaluate(cli.parse(EvalConfig, argv, "eval.py"), stream=stream)
     return {"dir": d, "stdout": stream.getvalue(), "json": json.loads((d / "suite.json").read_text()),
             "returned": returned}
 

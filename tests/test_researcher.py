@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import checkpoints, cli, evaluation, inference, ppo, randomize, runfolder, training, video
-from mjx_landing.config import train_config_from_dict
+from mjx_landing import checkpoints, cli, eval_inputs, evaluation, inference, ppo, randomize, runfolder, training, video
+from mjx_landing.config import EvalConfig, train_config_from_dict
 
 from smoke_runs import (  # tests/ is on sys.path
     CACHE, ENV, EVALUATED, LAST, ROOT, STEP, TASK_JITTER, _checkpoint_steps, _metrics, _steps,
@@ -194,10 +194,10 @@ def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
     policy = inference.load_policy(eval_run["policy"])
     # the eval subprocess's environment (eval.py --action-delay 2 --obs-noise 0.05), so the
     # same program: a cache hit; the domains handed in set each episode's delay and noise
-    cfg = evaluation.EvalConfig(policy=str(eval_run["policy"]), episode_length=EVAL_LENGTH,
+    cfg = EvalConfig(policy=str(eval_run["policy"]), episode_length=EVAL_LENGTH,
                                 action_delay=EVAL_DELAY, obs_noise=EVAL_NOISE)
     env_cfg = evaluation.nominal_env_config(cfg, policy)
-    env = evaluation.LandingEnv(evaluation.configured(env_cfg, evaluation.flag_overrides(cfg, env_cfg)))
+    env = evaluation.LandingEnv(eval_inputs.configured(env_cfg, eval_inputs.flag_overrides(cfg, env_cfg)))
     run = evaluation.make_rollout_fn(env, policy, record_qpos=True)
     n = 4 * EVAL_EPISODES
     tasks = jnp.tile(jnp.array([[0.2, 0.5]], jnp.float32), (n, 1))

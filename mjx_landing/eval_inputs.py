@@ -1,0 +1,124 @@
+"""eval.py's flags turned into tasks, grids, ranges and EnvConfig overrides, with one-line
+errors for values no evaluation can run with."""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from mjx_landing import constants as C
+from mjx_landing.config import EnvConfig, EvalConfig
+from mjx_landing.validation import check_ranges
+
+
+class EvalInputError(ValueError):
+    """Bad evaluation input; the message is one line for the user."""
+
+
+def parse_tasks(text: str | None) -> list[tuple[float, float]]:
+    """Parses "v,w;v,w"; None gives the training tasks plus the unseen task."""
+    if text is None:
+        return [*C.TRAINING_TASKS, C.UNSEEN_TASK]
+    tasks = []
+    for item in text.split(";"):
+        if not item.strip():
+            continue
+        parts = item.split(",")
+        try:
+            v, w = (float(x) for x in parts)
+        except ValueError:
+            raise EvalInputError(
+                f"malformed task {item.strip()!r} in --tasks: expected \"speed,turn_rate;...\""
+            ) from None
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise EvalInputError(f"task {item.strip()!r} in --tasks is not finite")
+        tasks.append((v, w))
+    if not tasks:
+        raise EvalInputError("--tasks holds no task: expected \"speed,turn_rate;...\"")
+    return tasks
+
+
+DEFAULT_GRID = "0:0.4:9,-1:1:9"
+
+
+def parse_grid(text: str) -> tuple[list[float], list[float]]:
+    """Parses "V0:V1:N,W0:W1:M" (or "default") into the speeds and the turn rates."""
+    if text.strip() == "default":
+        text = DEFAULT_GRID
+    axes = text.split(",")
+    usage = f"--grid {text!r}: expected \"V0:V1:N,W0:W1:M\" (e.g. {DEFAULT_GRID}) or \"default\""
+    if len(axes) != 2:
+        raise EvalInputError(usage)
+    out = []
+    for axis in axes:
+        parts = axis.split(":")
+        try:
+            lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+        except (ValueError, IndexError):
+            raise EvalInputError(usage) from None
+        if len(parts) != 3 or n < 1 or not (math.isfinite(lo) and math.isfinite(hi)):
+            raise EvalInputError(usage)
+        out.append([float(x) for x in np.linspace(lo, hi, n)])
+    return out[0], out[1]
+
+
+def parse_range(text: str | None, flag: str, default: tuple[float, float]) -> tuple[float, float]:
+    """ "X" -> (X, X); "X0:X1" -> (X0, X1); None -> ``default`` (low, high)."""
+    if text is None:
+        return tuple(float(x) for x in default)
+    parts = text.split(":")
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or not all(math.isfinite(v) for v in values):
+        raise EvalInputError(f"{flag} {text!r}: expected a number or a range \"LOW:HIGH\"")
+    lo, hi = values[0], values[-1]
+    if lo > hi:
+        raise EvalInputError(f"{flag} {text!r}: the range's low end is above its high end")
+    return (lo, hi)
+
+
+DEFAULT_EPISODES = 32
+
+
+def check_flags(cfg: EvalConfig) -> None:
+    """EvalInputError for flag values no evaluation can run with (before anything loads)."""
+    if cfg.episodes is not None and cfg.episodes <= 0:
+        raise EvalInputError(f"--episodes must be positive, got {cfg.episodes}")
+    if cfg.action_delay < 0:
+        raise EvalInputError(f"--action-delay must be 0 or more policy steps, got {cfg.action_delay}")
+    if not (math.isfinite(cfg.obs_noise) and cfg.obs_noise >= 0):
+        raise EvalInputError(f"--obs-noise must be a standard deviation >= 0, got {cfg.obs_noise}")
+    if cfg.episode_length is not None and cfg.episode_length <= 0:
+        raise EvalInputError(f"--episode-length must be positive, got {cfg.episode_length}")
+    if cfg.video and (cfg.video_width < 16 or cfg.video_height < 16 or cfg.video_width % 2 or cfg.video_height % 2):
+        raise EvalInputError("--video-width and --video-height must be even and at least 16 pixels")
+    if cfg.grid is not None and cfg.tasks is not None and cfg.suite is None:
+        raise EvalInputError("--grid and --tasks exclude each other")
+    if cfg.conditions is not None and cfg.suite is None:
+        raise EvalInputError("--conditions selects conditions of a --suite: give --suite too")
+
+
+def flag_overrides(cfg: EvalConfig, env_cfg: EnvConfig) -> dict:
+    """The EnvConfig fields the single-condition flags set: start ranges, latency, noise."""
+    out = {}
+    for name in ("start_radius", "start_elevation", "start_azimuth"):
+        text = getattr(cfg, name)
+        if text is not None:
+            out[name] = parse_range(text, f"--{name.replace('_', '-')}", getattr(env_cfg, name))
+    if cfg.action_delay:
+        out["action_delay"] = (cfg.action_delay, cfg.action_delay)
+    if cfg.obs_noise:
+        out["obs_noise_pos"] = out["obs_noise_vel"] = (cfg.obs_noise, cfg.obs_noise)
+    return out
+
+
+def configured(env_cfg: EnvConfig, overrides: dict) -> EnvConfig:
+    """``env_cfg`` with ``overrides``; EvalInputError (one line) for ranges it cannot draw."""
+    out = dataclasses.replace(env_cfg, **overrides)
+    try:
+        check_ranges(out)
+    except ValueError as e:
+        raise EvalInputError(str(e)) from None
+    return out
