@@ -240,7 +240,9 @@ def bench_time_to_target(args) -> list[dict]:
                    "--out", out, "--compile-cache", cache, *shlex.split(args.train_args)]
             log(f"time to target, seed {seed}: {' '.join(cmd[1:])}")
             t = time.perf_counter()
-            proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr)
+            with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as proc:
+                for line in proc.stdout:  # its progress, as it comes, on our stderr
+                    sys.stderr.write(line)
             wall = time.perf_counter() - t
             if proc.returncode != 0:
                 rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
