@@ -1,8 +1,10 @@
-"""JAX 0.10's CPU LAPACK hazard, which no shim can fix: its CPU LAPACK kernels split a
-batch over XLA's thread pool and wait for the pieces, so two batched Cholesky
-factorisations (MJX's Newton solver) running at once can leave every pool thread waiting
-(a deadlock, seen on 2 cores at 1 020 environments). JAX 0.11.1 and later build without
-that path. These functions say when a batch is at risk and how to split it.
+"""JAX 0.10's CPU LAPACK deadlock: when a batch is at risk, and how to split it.
+
+No shim can fix it: jax 0.10's CPU LAPACK kernels split a batch over XLA's thread pool
+and wait for the pieces, so two batched Cholesky factorisations (MJX's Newton solver)
+running at once can leave every pool thread waiting (a deadlock, seen on 2 cores at
+1 020 environments). JAX 0.11.1 and later build without
+that path.
 """
 
 import jax

@@ -352,7 +352,7 @@ PRESETS = {
     "robust": _robust(),
 }
 """Named starting points of ``train.py --preset``: ``default`` (a GPU from scratch),
-``paper`` (the paper's PPO settings), ``smoke`` (a 1.5 min CPU check) and ``robust``
+``paper`` (the paper's PPO settings), ``smoke`` (a CPU check in under a minute) and ``robust``
 (issue 15: every randomisation on; the default's PPO settings, untuned for it). Only
 ``robust`` randomises anything beyond the default's task jitter."""
 
