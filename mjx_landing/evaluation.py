@@ -308,7 +308,9 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
             print(f"{v:6.3f}  " + " ".join(f"{x:6.1f}" for x in row), file=stream)
         print(f"wrote {png} and {grid_json}", file=stream)
     if cfg.plots:
-        for p in figures.plot_trajectories(pathlib.Path(cfg.plots), tasks, np.asarray(drone0), records, cfg.episodes, env.dt):
+        plots = figures.plot_trajectories(pathlib.Path(cfg.plots), tasks, np.asarray(drone0), records,
+                                          cfg.episodes, env.dt)
+        for p in plots:
             print(f"wrote {p}", file=stream)
     if cfg.video:
         video.write(cfg, env, tasks, records, np.asarray(qpos0), stream)

@@ -173,7 +173,7 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
         active = evaluation.active & ~ended
         evaluation = evaluation.replace(active=active, totals=totals,
                                         policy_steps=evaluation.policy_steps + jnp.any(evaluation.active))
-        return _where(active, after, before), evaluation  # an ended episode stays as it ended
+        return _where(active, after, before), evaluation  # an ended episode is frozen, never counted again
 
     # --- SGD ----------------------------------------------------------------------------
     def minibatch_step(carry, data: types.Transition, normalizer, h: Hyper):

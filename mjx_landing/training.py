@@ -20,7 +20,8 @@ import time
 import jax
 import numpy as np
 
-from mjx_landing import cache, checkpoints, compat, distributed, export, files, ppo, progress, randomize, runfolder, signals, wrappers
+from mjx_landing import cache, checkpoints, compat, distributed, export, files, ppo, progress
+from mjx_landing import randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing.config import TrainConfig, shaping_discount_of
@@ -178,14 +179,15 @@ class Run:
         self.checkpointed = time.time()
         self.compiling_calls = {"training_step": 0, "begin_evaluation": 0}  # > 1: built again
 
-    def _call(self, name: str, *args):
+    def _call(self, name: str, program, *args):
+        """``program(*args)``, counting the call under ``name`` if it built a program."""
         built = self.clock.built
-        out = getattr(self.s.programs, {"training_step": "step"}.get(name, name))(*args)
+        out = program(*args)
         self.compiling_calls[name] += self.clock.built > built
         return out
 
     def begin_evaluation(self) -> None:
-        self.state = self._call("begin_evaluation", self.state)
+        self.state = self._call("begin_evaluation", self.s.programs.begin_evaluation, self.state)
         self.book.eval_step, self.book.eval_began_s = self.book.step, self.report.elapsed()
 
     def save_policy(self, params, step: int) -> None:
@@ -203,12 +205,12 @@ class Run:
 
     def step(self, hyper, stop_request: bool) -> ppo.StepReport:
         """One training step; returns its report (the host waits for it)."""
-        built = self.clock.total
+        compiling = self.clock.total
         t = time.time()
         requests = np.full((self.s.local_devices,), stop_request)
-        self.state, report = self._call("training_step", self.state, hyper, requests)
+        self.state, report = self._call("training_step", self.s.programs.step, self.state, hyper, requests)
         report = jax.device_get(ppo.first(report))
-        self.train_s += time.time() - t - (self.clock.total - built)
+        self.train_s += time.time() - t - (self.clock.total - compiling)
         self.book.step += self.s.steps_per_update
         self.trained += self.s.steps_per_update
         return report
@@ -224,8 +226,8 @@ class Run:
                     **{f"training/{k}": float(v) for k, v in report.losses.items()}})
         if self.s.lead:
             with self.writes(book.step):
-                runfolder.append_metrics(self.run_dir / runfolder.METRICS,
-                                         {"step": book.eval_step, "elapsed_s": round(self.report.elapsed(), 3), **row})
+                row_of_run = {"step": book.eval_step, "elapsed_s": round(self.report.elapsed(), 3), **row}
+                runfolder.append_metrics(self.run_dir / runfolder.METRICS, row_of_run)
         book.metrics_rows += 1
         self.report.evaluation(book.step, book.eval_step, row, seconds)
         book.evaluations += 1
