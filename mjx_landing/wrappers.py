@@ -102,10 +102,9 @@ class FreshStartAutoReset(base.Wrapper):
         )
 
 
-def wrap_for_training(env, episode_length: int, action_repeat: int = 1, randomization_fn=None):
-    """Brax ``wrap_env_fn``: balanced tasks, episode bookkeeping, fresh-start auto-reset."""
-    if randomization_fn is not None:
-        raise ValueError("domain randomisation is not supported by the landing env")
+def wrap_for_training(env, episode_length: int):
+    """The batch the trainer steps: balanced tasks, Brax's episode bookkeeping (time limit,
+    episode metrics), fresh-start auto-reset. (Randomisation lives in the env itself.)"""
     env = BalancedTaskVmap(env)
-    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
     return FreshStartAutoReset(env)
