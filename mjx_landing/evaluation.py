@@ -243,6 +243,45 @@ def nominal_env_config(cfg: EvalConfig, policy: inference.NumpyPolicy) -> EnvCon
     return env_cfg
 
 
+def run_episodes(cfg: EvalConfig, env: LandingEnv, policy, tasks, stream):
+    """Every task's ``cfg.episodes`` episodes in one batch (in chunks on jax 0.10's CPU):
+    (start positions, records as numpy arrays, start qpos)."""
+    task_arr = jnp.repeat(jnp.asarray(tasks, dtype=jnp.float32), cfg.episodes, axis=0)  # (B, 2)
+    n = task_arr.shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), n)
+    print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
+          f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
+          f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
+    chunk = compat.cpu_lapack_chunk(n, jax.default_backend())
+    if chunk:
+        print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time (larger "
+              "batches can deadlock its LAPACK; see the README's troubleshooting)", file=stream, flush=True)
+    cache.enable(cfg.compile_cache)
+    run = make_rollout_fn(env, policy, record_qpos=bool(cfg.video), chunk=chunk,
+                          on_chunk=ChunkProgress(stream, chunk) if chunk else None)
+    drone0, records, qpos0 = run(task_arr, keys)
+    return np.asarray(drone0), jax.tree.map(np.asarray, records), np.asarray(qpos0)
+
+
+def write_grid(cfg: EvalConfig, speeds, turn_rates, rows, base: dict, env_cfg: EnvConfig, stream) -> None:
+    """``--grid``: the success heatmap PNG and its JSON, and the matrix printed."""
+    success = np.array([r["success_pct"] for r in rows]).reshape(len(speeds), len(turn_rates))
+    out = pathlib.Path(cfg.grid_out)
+    grid_json = out.with_name(out.name + ".json")
+    files.write_json(grid_json, {**base, "speeds_mps": speeds, "turn_rates_radps": turn_rates,
+                                 "success_pct": success.tolist(),
+                                 "training_tasks": [list(t) for t in env_cfg.tasks], "tasks": rows})
+    title = (f"landing success, {cfg.episodes} episode(s) per cell\n"
+             f"action delay {cfg.action_delay} steps, observation noise {cfg.obs_noise}")
+    png = figures.plot_grid(out.with_name(out.name + ".png"), speeds, turn_rates, success, env_cfg.tasks,
+                            C.UNSEEN_TASK, title)
+    print("success % by speed (rows, m/s) and turn rate (columns, rad/s):", file=stream)
+    print("        " + " ".join(f"{w:+6.2f}" for w in turn_rates), file=stream)
+    for v, row in zip(speeds, success):
+        print(f"{v:6.3f}  " + " ".join(f"{x:6.1f}" for x in row), file=stream)
+    print(f"wrote {png} and {grid_json}", file=stream)
+
+
 def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     """Loads the policy, runs every task, prints the table; writes JSON, plots, the grid
     heatmap and the video if asked. With ``cfg.suite``: ``suite.run`` (a list of
@@ -260,58 +299,27 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
         tasks = parse_tasks(cfg.tasks)
     policy = inference.load_policy(cfg.policy, expected_observation_size=len(OBSERVATION_NAMES))
     env_cfg = nominal_env_config(cfg, policy)
-    env_cfg = configured(env_cfg, flag_overrides(cfg, env_cfg))
-    env = LandingEnv(env_cfg)
-    task_arr = jnp.repeat(jnp.asarray(tasks, dtype=jnp.float32), cfg.episodes, axis=0)
-    n = task_arr.shape[0]
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), n)
-    conditions = {
-        "episode_length": env_cfg.episode_length,
-        "start_radius_m": list(env_cfg.start_radius), "start_elevation_rad": list(env_cfg.start_elevation),
-        "start_azimuth_rad": list(env_cfg.start_azimuth), "start_deviation_m": env_cfg.start_deviation,
-        "action_delay_steps": cfg.action_delay, "obs_noise_std": cfg.obs_noise,
-    }
-    print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
-          f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
-          f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
-    chunk = compat.cpu_lapack_chunk(n, jax.default_backend())
-    if chunk:
-        print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time (larger "
-              "batches can deadlock its LAPACK; see the README's troubleshooting)", file=stream, flush=True)
-    cache.enable(cfg.compile_cache)
-    run = make_rollout_fn(env, policy, record_qpos=bool(cfg.video), chunk=chunk,
-                          on_chunk=ChunkProgress(stream, chunk) if chunk else None)
-    drone0, records, qpos0 = run(task_arr, keys)
-    records = jax.tree.map(np.asarray, records)
+    env = LandingEnv(configured(env_cfg, flag_overrides(cfg, env_cfg)))
+    drone0, records, qpos0 = run_episodes(cfg, env, policy, tasks, stream)
     rows = summarise(tasks, records, cfg.episodes)
     print(format_table(rows), file=stream, flush=True)
+    c = env.config
+    conditions = {
+        "episode_length": c.episode_length, "start_radius_m": list(c.start_radius),
+        "start_elevation_rad": list(c.start_elevation), "start_azimuth_rad": list(c.start_azimuth),
+        "start_deviation_m": c.start_deviation, "action_delay_steps": cfg.action_delay,
+        "obs_noise_std": cfg.obs_noise,
+    }
     base = {"policy": str(cfg.policy), "episodes_per_task": cfg.episodes, "seed": cfg.seed,
             "device": jax.devices()[0].device_kind, "conditions": conditions}
     if cfg.json:
-        files.write_json(pathlib.Path(cfg.json), {**base, "tasks": rows})
+        files.write_json(cfg.json, {**base, "tasks": rows})
         print(f"wrote {cfg.json}", file=stream)
     if cfg.grid is not None:
-        success = np.array([r["success_pct"] for r in rows]).reshape(len(speeds), len(turn_rates))
-        out = pathlib.Path(cfg.grid_out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        grid_json = out.with_name(out.name + ".json")
-        files.write_json(grid_json, {**base, "speeds_mps": speeds, "turn_rates_radps": turn_rates,
-                                "success_pct": success.tolist(),
-                                "training_tasks": [list(t) for t in env_cfg.tasks], "tasks": rows})
-        title = (f"landing success, {cfg.episodes} episode(s) per cell\n"
-                 f"action delay {cfg.action_delay} steps, observation noise {cfg.obs_noise}")
-        png = figures.plot_grid(out.with_name(out.name + ".png"), speeds, turn_rates, success, env_cfg.tasks,
-                        C.UNSEEN_TASK, title)
-        print("success % by speed (rows, m/s) and turn rate (columns, rad/s):", file=stream)
-        print("        " + " ".join(f"{w:+6.2f}" for w in turn_rates), file=stream)
-        for v, row in zip(speeds, success):
-            print(f"{v:6.3f}  " + " ".join(f"{x:6.1f}" for x in row), file=stream)
-        print(f"wrote {png} and {grid_json}", file=stream)
+        write_grid(cfg, speeds, turn_rates, rows, base, c, stream)
     if cfg.plots:
-        plots = figures.plot_trajectories(pathlib.Path(cfg.plots), tasks, np.asarray(drone0), records,
-                                          cfg.episodes, env.dt)
-        for p in plots:
+        for p in figures.plot_trajectories(pathlib.Path(cfg.plots), tasks, drone0, records, cfg.episodes, env.dt):
             print(f"wrote {p}", file=stream)
     if cfg.video:
-        video.write(cfg, env, tasks, records, np.asarray(qpos0), stream)
+        video.write(cfg, env, tasks, records, qpos0, stream)
     return rows
