@@ -139,8 +139,8 @@ def start(s: Setup, run_dir: pathlib.Path, say) -> tuple[ppo.LoopState, Book, bo
     True where an evaluation is still to begin.
 
     On several hosts each process holds other environments, and only process 0's are in
-    a checkpoint: a resumed multi-host run restores the learner and the PRNG key, and draws
-    its environments and evaluation afresh.
+    a checkpoint: a resumed multi-host run restores the learner and draws its environments,
+    PRNG key and evaluation afresh (the evaluation begins with the restored policy).
     """
     keys = init_keys(s)
     if not s.cfg.resume:
@@ -152,17 +152,18 @@ def start(s: Setup, run_dir: pathlib.Path, say) -> tuple[ppo.LoopState, Book, bo
         raise ConfigError(f"--resume {s.cfg.resume}: {e}") from None
     book = Book(**meta["book"])
     if jax.process_count() > 1:
-        fresh = s.programs.begin_evaluation(s.programs.init(*keys))
-        state = fresh.replace(learner=ppo.to_devices(saved.learner))
+        state = s.programs.init(*keys).replace(learner=ppo.to_devices(saved.learner))
         what = "learner restored, environments drawn afresh (several hosts)"
+        begin = True  # nothing of an evaluation in flight was restored
     else:
         state = ppo.to_devices(saved)
         what = ("policy, value function, Adam state, normaliser, environments, evaluation in "
                 "flight and PRNG key restored")
+        begin = book.target_step is not None  # a run that ended at its target evaluates anew
     if s.lead:
         runfolder.keep_metrics(run_dir / runfolder.METRICS, book.metrics_rows)
     say(f"resuming {run_dir} from checkpoint {path.name} (step {book.step:,}): {what}")
-    return state, book, book.target_step is not None  # a run that ended at its target evaluates anew
+    return state, book, begin
 
 
 # --- The loop ---------------------------------------------------------------------------------

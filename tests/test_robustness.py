@@ -333,7 +333,8 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_one_before(three_checkpoi
 
 def test_a_multi_host_resume_restores_the_learner_and_draws_fresh_environments(three_checkpoints, tmp_path):
     """On several hosts a checkpoint holds process 0's environments only: a resumed process
-    takes the learner (networks, Adam, normaliser) and draws its environments afresh."""
+    takes the learner (networks, Adam, normaliser), draws its environments afresh and
+    evaluates the restored policy, not the freshly initialised one."""
     out = copy_run(three_checkpoints, tmp_path / "run")
     cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
     cfg = dataclasses.replace(cfg, resume=str(out), out=str(out))
@@ -342,12 +343,17 @@ def test_a_multi_host_resume_restores_the_learner_and_draws_fresh_environments(t
         mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
         s = training.setup(cfg)
         saved, _ = checkpoints.load(checkpoints.listed(out)[-1][1], training.template(s))
-        fresh = training.host(s.programs.begin_evaluation(s.programs.init(*training.init_keys(s))))
+        fresh = training.host(s.programs.init(*training.init_keys(s)))
         mp.setattr(jax, "process_count", lambda: 2)
-        state, book, _ = training.start(s, out, said.append)
-    state = training.host(state)
+        started, book, begin = training.start(s, out, said.append)
+        state = training.host(started)  # before begin_evaluation, which donates it
+        evaluated = training.host(s.programs.begin_evaluation(started)).evaluation.policy
     assert book.step == 6 * STEP and "environments drawn afresh (several hosts)" in said[-1]
+    assert begin  # no evaluation in flight was restored: one begins before the first step
     for a, b in zip(jax.tree.leaves(state.learner), jax.tree.leaves(saved.learner), strict=True):
+        np.testing.assert_array_equal(a, b)
+    restored = (saved.learner.normalizer, saved.learner.params.policy)
+    for a, b in zip(jax.tree.leaves(evaluated), jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(state.env.pipeline_state.qpos, fresh.env.pipeline_state.qpos)
     assert not np.array_equal(state.env.pipeline_state.qpos, saved.env.pipeline_state.qpos)
