@@ -117,11 +117,11 @@ class LandingEnv(base.Env):
         return self.reset_with_task(rng, task)
 
     def draw_domain(self, rng: jax.Array, task: jax.Array, config: EnvConfig | None = None):
-        """The ``randomize.Domain`` that ``reset_with_task(rng, task)`` draws; ``config``:
-        draw from another config's ranges instead (its randomisations must be on in this
-        env's, e.g. ``randomize.union``)."""
+        """The ``randomize.Domain`` that ``reset_with_task(rng, task)`` draws (from the
+        ``draws`` config); ``config``: draw from another config's ranges instead (its
+        randomisations must be on in this env's, e.g. ``randomize.union``)."""
         _, key = jax.random.split(rng)
-        return randomize.draw(config or self.config, jax.random.fold_in(key, 2), task,
+        return randomize.draw(config or self._draws, jax.random.fold_in(key, 2), task,
                               self.nominal_wheel_friction)
 
     def reset_with_task(self, rng: jax.Array, task: jax.Array, domain=None) -> base.State:
@@ -131,11 +131,10 @@ class LandingEnv(base.Env):
         Key use: ``rng`` splits into the next reset's key (``info["rng"]``) and ``key``;
         ``key`` draws the start deviation, ``fold_in(key, 2)`` the domain.
         """
-        rng, key = jax.random.split(rng)
         task = jnp.asarray(task, dtype=jnp.float32)
         if domain is None:
-            domain = randomize.draw(self._draws, jax.random.fold_in(key, 2), task,
-                                    self.nominal_wheel_friction)
+            domain = self.draw_domain(rng, task)
+        rng, key = jax.random.split(rng)
         start = randomize.start_position(key, self._start_centre, domain.start_pose,
                                          self.config.start_deviation, fixed=self._start0)
         q = self.physics.ids.drone_qpos
