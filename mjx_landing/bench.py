@@ -34,6 +34,7 @@ import datetime
 import gc
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -185,14 +186,14 @@ def main(argv=None) -> int:
         return sweep(args)
     except (KeyboardInterrupt, signals.StopNow):  # Ctrl-C, also inside the train figure
         log("interrupted: the figures printed before this line stand; the one in progress is dropped")
-        return 130
+        return signals.exit_status(signal.SIGINT)
 
 
 def measure(figure: str, args, base_cfg, env_cfg, num_envs: int, n_dev: int, sharding) -> dict:
     """One figure at one batch and device count: its result dict (``value``, ``unit``, ...)."""
     if figure == "train":
         return {**bench_train(base_cfg, num_envs, args, n_dev), "matmul_precision": "highest"}
-    physics_per_env_step = env_cfg.control_steps * config_lib.substeps(env_cfg.control_dt, env_cfg.physics_dt)
+    physics_per_env_step = config_lib.physics_steps_per_env_step(env_cfg)
     with jax.default_matmul_precision(args.matmul_precision):
         if figure == "raw":
             res = bench_raw(env_cfg, num_envs, args.steps, args.scan_length * physics_per_env_step, sharding)
@@ -218,7 +219,7 @@ def failed(report, figure: str, num_envs: int, error: BaseException | str) -> No
 def ratios(report, num_envs: int, rates: dict, figures, env_cfg) -> None:
     """The ratios of one batch's figures: env over raw, training over env."""
     if "env" in rates and "train" in rates:
-        env_sps = rates["env"] / (env_cfg.control_steps * config_lib.substeps(env_cfg.control_dt, env_cfg.physics_dt))
+        env_sps = rates["env"] / config_lib.physics_steps_per_env_step(env_cfg)
         report.emit("train_over_env", num_envs, rates["train"] / env_sps,
                     "ratio of env steps/s (training / env alone)", train_env_steps_per_s=rates["train"],
                     env_env_steps_per_s=env_sps,

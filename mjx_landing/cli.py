@@ -9,16 +9,17 @@ status 130 or 143, as shells report a process those signals ended.
 
 import contextlib
 import io
+import signal
 import sys
 
 import tyro
 
-from mjx_landing import quiet
+from mjx_landing import quiet, signals
 from mjx_landing.config import PRESETS, EvalConfig, TrainConfig, train_config_from_dict
 from mjx_landing.validation import ConfigError, check_ranges
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes, tyro.conf.FlagConversionOff)
-INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT), as shells report it
+INTERRUPTED = signals.exit_status(signal.SIGINT)  # 130, as shells report a Ctrl-C
 
 
 class UsageError(ValueError):
@@ -192,7 +193,9 @@ def _resumed_defaults(run_dir: str) -> TrainConfig:
     import json
     import pathlib
 
-    path = pathlib.Path(run_dir).expanduser() / "config.json"
+    from mjx_landing import runfolder
+
+    path = pathlib.Path(run_dir).expanduser() / runfolder.CONFIG
     try:
         saved = train_config_from_dict(json.loads(path.read_text()))
     except FileNotFoundError:

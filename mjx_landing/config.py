@@ -370,6 +370,17 @@ def shaping_discount_of(env: EnvConfig, ppo_discount: float = PAPER_DISCOUNT) ->
     return dataclasses.replace(env, shaping_discount=ppo_discount)
 
 
+def num_eval_envs(cfg: TrainConfig) -> int:
+    """Evaluation episodes stepped beside the training batch: ``eval_episodes`` of each
+    training task and of the unseen one."""
+    return cfg.eval_episodes * (len(cfg.env.tasks) + 1)
+
+
+def physics_steps_per_env_step(env: EnvConfig) -> int:
+    """Physics steps in one policy step of ``env`` (whose timesteps validation has checked)."""
+    return env.control_steps * substeps(env.control_dt, env.physics_dt)
+
+
 def substeps(control_dt: float, physics_dt: float) -> int | None:
     """Physics steps per control step, or None when physics_dt does not divide control_dt."""
     n = round(control_dt / physics_dt)

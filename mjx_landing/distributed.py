@@ -3,7 +3,7 @@
 import jax
 
 from mjx_landing.config import TrainConfig
-from mjx_landing.validation import ConfigError, check_launch, distributed_requested
+from mjx_landing.validation import ConfigError, check_launch, distributed_requested, per_process_devices
 
 
 def initialize(cfg: TrainConfig) -> bool:
@@ -39,4 +39,4 @@ def is_lead() -> bool:
 
 def local_devices(cfg: TrainConfig) -> int:
     """Devices this process trains on."""
-    return jax.local_device_count() if cfg.devices is None else min(cfg.devices, jax.local_device_count())
+    return per_process_devices(cfg, jax.local_device_count())

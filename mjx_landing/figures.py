@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     parser.add_argument("runs", nargs="+", help="run folders holding metrics.jsonl")
     parser.add_argument("--out", default="docs/figures/fig4_reward.png", help="PNG to write")
     args = parser.parse_args(argv)
-    missing = [r for r in args.runs if not (pathlib.Path(r) / "metrics.jsonl").is_file()]
+    missing = [r for r in args.runs if not (pathlib.Path(r) / runfolder.METRICS).is_file()]
     if missing:
         print(f"error: no metrics.jsonl in {', '.join(missing)}", file=sys.stderr)
         return 2

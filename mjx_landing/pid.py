@@ -21,7 +21,7 @@ PWM2RPM_CONST = 4070.3
 MIN_PWM = 20000.0
 MAX_PWM = 65535.0
 # numpy, not jnp: an array made at import would start a JAX backend before
-# jax.distributed.initialize could run (multi-host training, training.init_distributed).
+# jax.distributed.initialize could run (multi-host training, distributed.initialize).
 # Columns: roll, pitch, yaw torque (PWM units); rows: rotors in constants.ROTOR_POSITIONS order.
 MIXER = np.array([[-0.5, -0.5, -1.0], [-0.5, 0.5, 1.0], [0.5, 0.5, -1.0], [0.5, -0.5, 1.0]],
                  dtype=np.float32)

@@ -113,7 +113,7 @@ def make_networks(observation_size: int, action_size: int, p: PPOConfig) -> ppo_
     )
 
 
-def _strip_weak_types(tree):
+def strip_weak_types(tree):
     """Strongly typed leaves: a weakly typed input would make the next call compile again."""
     return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
 
@@ -265,12 +265,12 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
         train_states = env.reset(jax.random.split(key_env, n))
         eval_states, evaluation = new_evaluation(learner, key_eval)
         states = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), train_states, eval_states)
-        return _strip_weak_types(LoopState(learner, states, evaluation, key))
+        return strip_weak_types(LoopState(learner, states, evaluation, key))
 
     def begin_evaluation(state: LoopState) -> LoopState:
         key, key_eval = jax.random.split(state.key)
         eval_states, evaluation = new_evaluation(state.learner, key_eval)
-        return _strip_weak_types(state.replace(env=_put_rows(state.env, n, eval_states),
+        return strip_weak_types(state.replace(env=_put_rows(state.env, n, eval_states),
                                                evaluation=evaluation, key=key))
 
     return Programs(

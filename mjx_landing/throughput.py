@@ -21,7 +21,7 @@ from mujoco import mjx
 from mjx_landing import config as config_lib
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
-from mjx_landing import models, training, wrappers
+from mjx_landing import models, ppo, runfolder, training, wrappers
 from mjx_landing import physics as P
 
 
@@ -35,11 +35,6 @@ def batch_sharding(num_devices: int) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec("batch"))
 
 
-def _strip_weak_type(tree):
-    """As Brax does: a weakly typed leaf would make the second call compile again."""
-    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.asarray(x).dtype), tree)
-
-
 def _signature(tree):
     return jax.tree.map(
         lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False), getattr(x, "sharding", None)), tree
@@ -49,7 +44,7 @@ def _signature(tree):
 def _time_calls(fn, carry, steps: int):
     """Compiles and warms ``fn`` (until its output types equal its input types), then
     times ``steps`` calls, each blocked on."""
-    carry = _strip_weak_type(carry)
+    carry = ppo.strip_weak_types(carry)
     t = time.perf_counter()
     for warmup in range(1, 4):
         before = _signature(carry)
@@ -118,7 +113,7 @@ def bench_env(env_cfg, num_envs: int, steps: int, scan_length: int, sharding, se
     """Steps/s of the wrapped LandingEnv under jit with uniform random actions."""
     base_env = landing_env.LandingEnv(env_cfg)
     env = wrappers.wrap_for_training(base_env, episode_length=env_cfg.episode_length)
-    physics_per_env_step = env_cfg.control_steps * base_env.physics.n_substeps
+    physics_per_env_step = config_lib.physics_steps_per_env_step(env_cfg)
 
     keys = jax.device_put(jax.random.split(jax.random.PRNGKey(seed), num_envs), sharding)
     t = time.perf_counter()
@@ -206,8 +201,7 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
         "value": summary["env_steps_per_s"],
         "unit": "env steps/s",
         "devices": summary["device"]["count"],
-        "physics_steps_per_s": summary["env_steps_per_s"] * cfg.env.control_steps
-        * config_lib.substeps(cfg.env.control_dt, cfg.env.physics_dt),
+        "physics_steps_per_s": summary["env_steps_per_s"] * config_lib.physics_steps_per_env_step(cfg.env),
         "compile_s": summary["compile_s"],
         "train_s": summary["train_s"],
         "compiling_calls": summary["compiling_calls"],
@@ -220,7 +214,7 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
         "unrolls_per_update": args.unrolls_per_update,
         "hidden_sizes": list(p.hidden_sizes),
         "eval_episodes": cfg.eval_episodes,
-        "stepped_envs": num_envs + cfg.eval_episodes * (len(cfg.env.tasks) + 1),
+        "stepped_envs": num_envs + config_lib.num_eval_envs(cfg),
         "compile_cache": cfg.compile_cache or None,
     }
 
@@ -247,13 +241,13 @@ def bench_time_to_target(args) -> list[dict]:
             if proc.returncode != 0:
                 rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
                 continue
-            with open(os.path.join(out, "summary.json")) as f:
+            with open(os.path.join(out, runfolder.SUMMARY)) as f:
                 summary = json.load(f)
             rows.append({**summary, "process_wall_s": round(wall, 2), "cold_cache": bool(args.cold)})
             if args.keep:  # the run folder, without its checkpoints
                 keep = os.path.join(args.keep, f"seed{seed}")
                 shutil.rmtree(keep, ignore_errors=True)
-                shutil.copytree(out, keep, ignore=shutil.ignore_patterns("checkpoints", ".lock"))
+                shutil.copytree(out, keep, ignore=shutil.ignore_patterns(runfolder.CHECKPOINTS, runfolder.LOCK))
     return rows
 
 

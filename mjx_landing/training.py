@@ -24,7 +24,7 @@ from mjx_landing import cache, checkpoints, compat, distributed, export, files, 
 from mjx_landing import randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
-from mjx_landing.config import TrainConfig, shaping_discount_of
+from mjx_landing.config import TrainConfig, num_eval_envs, shaping_discount_of
 from mjx_landing.validation import ConfigError, check
 
 FIXED_ON_RESUME = {"ppo": ("hidden_sizes", "activation", "normalize_observations", "num_envs"),
@@ -91,13 +91,13 @@ def setup(cfg: TrainConfig) -> Setup:
     local = distributed.local_devices(cfg)
     devices = local * jax.process_count()
     env, train_env, eval_env = environments(cfg)
-    num_eval_envs = cfg.eval_episodes * (len(cfg.env.tasks) + 1)
+    eval_envs = num_eval_envs(cfg)
     programs = ppo.make_programs(train_env, eval_env, cfg.ppo, num_envs=cfg.ppo.num_envs,
-                                 num_eval_envs=num_eval_envs, num_eval_tasks=len(cfg.env.tasks) + 1,
+                                 num_eval_envs=eval_envs, num_eval_tasks=len(cfg.env.tasks) + 1,
                                  devices=devices)
     p = cfg.ppo
     return Setup(cfg, env, programs, distributed.is_lead(), devices, local,
-                 p.batch_size * p.num_minibatches * p.unroll_length, num_eval_envs)
+                 p.batch_size * p.num_minibatches * p.unroll_length, eval_envs)
 
 
 def check_resumable(cfg: TrainConfig, run_dir: pathlib.Path) -> None:
@@ -210,7 +210,7 @@ class Run:
         t = time.time()
         requests = np.full((self.s.local_devices,), stop_request)
         self.state, report = self._call("training_step", self.s.programs.step, self.state, hyper, requests)
-        report = jax.device_get(ppo.first(report))
+        report = ppo.first(report)
         self.train_s += time.time() - t - (self.clock.total - compiling)
         self.book.step += self.s.steps_per_update
         self.trained += self.s.steps_per_update

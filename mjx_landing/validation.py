@@ -2,7 +2,7 @@
 
 import math
 
-from mjx_landing.config import ACTIVATIONS, EnvConfig, TrainConfig, substeps
+from mjx_landing.config import ACTIVATIONS, EnvConfig, TrainConfig, num_eval_envs, substeps
 
 
 def check_ranges(config: EnvConfig) -> None:
@@ -118,7 +118,7 @@ def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) ->
                           f"must be a multiple of --num-envs {p.num_envs}")
     if p.batch_size % n_dev:  # each device's share is split into num_minibatches
         raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {over}")
-    eval_envs = cfg.eval_episodes * (len(e.tasks) + 1)
+    eval_envs = num_eval_envs(cfg)
     if eval_envs % n_dev:
         raise ConfigError(f"--eval-episodes {cfg.eval_episodes} x {len(e.tasks) + 1} tasks "
                           f"({eval_envs} episodes) does not divide evenly over {over}")
@@ -154,7 +154,11 @@ def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) ->
                           f"{' '.join(map(str, e.task_jitter))}")
 
 
+def per_process_devices(cfg: TrainConfig, local_devices: int) -> int:
+    """Devices each process trains on, of the ``local_devices`` it has."""
+    return local_devices if cfg.devices is None else min(cfg.devices, local_devices)
+
+
 def device_count(cfg: TrainConfig, local_devices: int, processes: int) -> int:
     """Devices the run trains on, over all processes."""
-    per_process = local_devices if cfg.devices is None else min(cfg.devices, local_devices)
-    return per_process * processes
+    return per_process_devices(cfg, local_devices) * processes
