@@ -255,6 +255,7 @@ def time_to_target(report, args) -> None:
     rows = bench_time_to_target(args)
     for row in rows:
         report.emit("time_to_target", row.get("num_envs"), row.get("time_to_target_s"), "s",
+                    devices=row.get("device", {}).get("count"),  # the run's, not the sweep's
                     **{k: v for k, v in row.items() if k not in ("num_envs", "device", "versions")})
     reached = [r["time_to_target_s"] for r in rows if r.get("target_reached")]
     report.emit("time_to_target_median", rows[0].get("num_envs") if rows else None,
