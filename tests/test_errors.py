@@ -15,11 +15,11 @@ import sys
 import numpy as np
 import pytest
 
+from assertions import assert_one_error_line  # tests/ is on sys.path
 from mjx_landing import cli, evaluation, export, inference
 from mjx_landing import env as landing_env
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-BOX = set("╭╮╰╯│─")
 
 
 class Tripwire(Exception):
@@ -28,15 +28,6 @@ class Tripwire(Exception):
 
 def _trip(*args, **kwargs):
     raise Tripwire("validation passed: the run went on to build the environment / compile")
-
-
-def assert_one_error_line(rc, err, fragment):
-    assert rc == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
-    assert lines[0].startswith("error: "), lines[0]
-    assert fragment in lines[0], lines[0]
-    assert "Traceback" not in err and not BOX & set(err), err
 
 
 # --- Bad command lines, in-process ----------------------------------------------------------

@@ -23,6 +23,7 @@ import jax
 import numpy as np
 import pytest
 
+from assertions import assert_one_error_line  # tests/ is on sys.path
 from mjx_landing import checkpoints, cli, distributed, inference, training
 from mjx_landing.config import PRESETS
 
@@ -39,13 +40,6 @@ def run_script(*args, env=None, timeout=900):
 def two_host_devices() -> dict:
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     return {"XLA_FLAGS": flags.strip()}
-
-
-def assert_one_error_line(rc, err, fragment):
-    assert rc == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
-    assert lines[0].startswith("error: ") and fragment in lines[0], lines[0]
 
 
 # --- Two devices, one training run -----------------------------------------------------------

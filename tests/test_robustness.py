@@ -30,6 +30,7 @@ from mjx_landing import env as landing_env
 from mjx_landing import physics as P
 from mjx_landing.config import train_config_from_dict
 from mjx_landing.env import LandingEnv
+from assertions import assert_one_error_line
 from nan_env import DRIVER, NaNInjectingEnv
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -77,12 +78,6 @@ def leaves_finite(tree) -> bool:
 def nonfinite_leaves(tree) -> list[str]:
     return [jax.tree_util.keystr(path) for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]
             if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) and not np.all(np.isfinite(x))]
-
-
-def assert_one_error_line(rc, err, fragment):
-    assert rc == 2, err
-    lines = [line for line in err.strip().splitlines() if line]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], err
 
 
 # --- 1. Non-finite physics ------------------------------------------------------------------
