@@ -258,13 +258,13 @@ def eval_main(argv) -> int:
             from mjx_landing import video
 
             video.choose_gl_backend()
-        quiet.import_mjx()
-        from mjx_landing import eval_inputs, evaluation, inference
-
         try:
             cfg = parse(EvalConfig, argv, "eval.py")
         except ValueError as e:
             return fail(str(e))
+        quiet.import_mjx()  # after parsing: --help and a mistyped flag need no JAX
+        from mjx_landing import eval_inputs, evaluation, inference
+
         for path, is_dir, flag in ((cfg.json, False, "--json"), (cfg.plots, True, "--plots"),
                                    (cfg.video, False, "--video"),
                                    (cfg.grid is not None and cfg.grid_out + ".json", False, "--grid-out")):
