@@ -252,15 +252,22 @@ def run_episodes(cfg: EvalConfig, env: LandingEnv, policy, tasks, stream):
     print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
           f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
           f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
-    chunk = compat.cpu_lapack_chunk(n, jax.default_backend())
+    return run_rollout(env, policy, task_arr, keys, compile_cache=cfg.compile_cache, stream=stream,
+                       record_qpos=bool(cfg.video))
+
+
+def run_rollout(env: LandingEnv, policy, tasks, keys, domains=None, *, compile_cache: str, stream,
+                record_qpos: bool = False):
+    """``make_rollout_fn``'s rollout of these episodes (B,), in chunks with a progress line
+    each where jax 0.10's CPU needs them: (drone0, records, qpos0) as numpy arrays."""
+    chunk = compat.cpu_lapack_chunk(tasks.shape[0], jax.default_backend())
     if chunk:
         print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time (larger "
               "batches can deadlock its LAPACK; see the README's troubleshooting)", file=stream, flush=True)
-    cache.enable(cfg.compile_cache)
-    run = make_rollout_fn(env, policy, record_qpos=bool(cfg.video), chunk=chunk,
+    cache.enable(compile_cache)
+    run = make_rollout_fn(env, policy, record_qpos=record_qpos, chunk=chunk,
                           on_chunk=ChunkProgress(stream, chunk) if chunk else None)
-    drone0, records, qpos0 = run(task_arr, keys)
-    return np.asarray(drone0), jax.tree.map(np.asarray, records), np.asarray(qpos0)
+    return jax.tree.map(np.asarray, run(tasks, keys, domains))
 
 
 def write_grid(cfg: EvalConfig, speeds, turn_rates, rows, base: dict, env_cfg: EnvConfig, stream) -> None:

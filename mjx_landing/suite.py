@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_landing import cache, compat, eval_inputs, figures, files, inference, randomize
+from mjx_landing import eval_inputs, figures, files, inference, randomize
 from mjx_landing import evaluation as E
 from mjx_landing.config import EvalConfig
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
@@ -190,15 +190,8 @@ def run(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     if far > base.boundary:
         print(f"note: starts reach {far:.2f} m from the landing area, beyond this policy's "
               f"boundary of {base.boundary:g} m: such episodes begin out of bounds", file=stream)
-    chunk = compat.cpu_lapack_chunk(n, jax.default_backend())
-    if chunk:
-        print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time",
-              file=stream, flush=True)
-    cache.enable(cfg.compile_cache)
-    rollout = E.make_rollout_fn(env, policy, chunk=chunk,
-                                on_chunk=E.ChunkProgress(stream, chunk) if chunk else None)
-    _, records, _ = rollout(task_arr, keys, domains)
-    records = jax.tree.map(np.asarray, records)
+    _, records, _ = E.run_rollout(env, policy, task_arr, keys, domains, compile_cache=cfg.compile_cache,
+                                  stream=stream)
 
     results, start = [], 0
     for (condition, config, cond_tasks), (cond_arr, _, _) in zip(runs, inputs):
