@@ -38,12 +38,28 @@ def mean_std_on_grid(curves):
     return grid, stacked.mean(0), stacked.std(0)
 
 
-def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
+def _pyplot():
+    """matplotlib's pyplot on the Agg back-end (files only, no display); imported when a
+    plot is drawn, so that importing this module costs nothing."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(fig, path: pathlib.Path, dpi: int) -> pathlib.Path:
+    """Writes ``fig`` to ``path`` as a PNG (its folder made, temporary file then rename) and
+    closes it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    _pyplot().close(fig)
+    return path
+
+
+def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
+    plt = _pyplot()
     fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8))
     panels = ((ax_r, REWARD_KEY, "episode reward", None), (ax_s, SUCCESS_KEY, "success rate", (0.0, 1.0)))
     for ax, key, label, bounds in panels:
@@ -62,20 +78,12 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
     ax_r.set_title("Fig. 4: accumulated reward per episode (deterministic eval)", fontsize=9)
     ax_s.set_title("landing success over all 9 training tasks", fontsize=9)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    files.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=130))
-    plt.close(fig)
-    return out
+    return _save(fig, out, dpi=130)
 
 
 def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int, dt: float) -> list[pathlib.Path]:
     """Top-view trajectories (paper Fig. 5): the first episode of each task, one panel each."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path.mkdir(parents=True, exist_ok=True)
+    plt = _pyplot()
     n = len(tasks)
     rows = math.ceil(n / 5)
     cols = math.ceil(n / rows)  # at most 5 a row, rows filled evenly (6 panels: 2 x 3)
@@ -106,10 +114,7 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int,
         axes[j // cols][j % cols].axis("off")
     fig.suptitle("Top view: UGV (red, marked every 15 policy steps), drone (blue, every 5)")
     fig.tight_layout()
-    out = path / "trajectories.png"
-    files.atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=120))
-    plt.close(fig)
-    return [out]
+    return [_save(fig, path / "trajectories.png", dpi=120)]
 
 
 def draw_success_grid(fig, ax, speeds, turn_rates, success, training_box, training_tasks,
@@ -151,28 +156,18 @@ def draw_success_grid(fig, ax, speeds, turn_rates, success, training_box, traini
 def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, unseen_task,
               title: str) -> pathlib.Path:
     """Success heatmap over (turn rate, speed): success (n_speeds, n_turn_rates) in %."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(max(6.0, 2.5 + 0.6 * len(turn_rates)), max(4.5, 2.0 + 0.45 * len(speeds))))
     draw_success_grid(fig, ax, speeds, turn_rates, success, None, training_tasks, unseen_task, title)
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def plot_suite(path: pathlib.Path, suite_name: str, results: list[dict], episodes: int,
                  training_box, training_tasks) -> pathlib.Path:
     """Mean and worst success per condition (bars), beside the task grid's heatmap."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     grid = next((r for r in results if "grid" in r), None)
     fig, axes = plt.subplots(1, 2 if grid else 1, figsize=(14 if grid else 7, 0.35 * len(results) + 2.5),
                              squeeze=False)
@@ -196,10 +191,7 @@ def plot_suite(path: pathlib.Path, suite_name: str, results: list[dict], episode
                             f"task-grid: success, {episodes} episode(s) per cell")
         axes[0][1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, frameon=False)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=120)
 
 
 def main(argv=None) -> int:
