@@ -16,6 +16,7 @@ POLICY = "policy.npz"
 SUMMARY = "summary.json"
 CHECKPOINTS = "checkpoints"
 LOCK = ".lock"
+TRAIN_LOG = "train.log"  # written by the time-to-target benchmark: train.py's output
 
 
 class RunFolderError(Exception):

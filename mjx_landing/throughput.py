@@ -234,10 +234,15 @@ def bench_time_to_target(args) -> list[dict]:
                    "--out", out, "--compile-cache", cache, *shlex.split(args.train_args)]
             log(f"time to target, seed {seed}: {' '.join(cmd[1:])}")
             t = time.perf_counter()
+            lines = []
             with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as proc:
                 for line in proc.stdout:  # its progress, as it comes, on our stderr
                     sys.stderr.write(line)
+                    lines.append(line)
             wall = time.perf_counter() - t
+            if os.path.isdir(out):  # the log travels with the run folder (--keep)
+                with open(os.path.join(out, runfolder.TRAIN_LOG), "w") as f:
+                    f.writelines(lines)
             if proc.returncode != 0:
                 rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
                 continue

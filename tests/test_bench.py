@@ -28,12 +28,14 @@ def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, ca
     assert last.startswith("[bench] interrupted:") and "--resume" not in err
 
 
-def test_time_to_target_runs_each_seed_and_prints_the_median(capsys):
+def test_time_to_target_runs_each_seed_and_prints_the_median(capsys, tmp_path):
     """Two smoke runs through train.py with a target of 0 (reached at the first evaluation):
-    a line per seed from its summary.json, then their median."""
+    a line per seed from its summary.json, then their median; --keep copies each run folder
+    with train.py's log and without its checkpoints."""
     from smoke_runs import CACHE
 
     args = ["--figures", "time-to-target", "--seeds", "0", "1", "--compile-cache", CACHE,
+            "--keep", str(tmp_path / "kept"),
             "--train-args", "--preset smoke --target-success 0 --progress-seconds 0"]
     assert bench.main(args) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
@@ -42,3 +44,8 @@ def test_time_to_target_runs_each_seed_and_prints_the_median(capsys):
     assert [r["seed"] for r in seeds] == [0, 1]
     assert all(r["target_reached"] and r["steps_to_target"] == 0 and r["value"] > 0 for r in seeds)
     assert median["value"] == (seeds[0]["value"] + seeds[1]["value"]) / 2 and median["reached"] == 2
+    for seed in (0, 1):
+        kept = tmp_path / "kept" / f"seed{seed}"
+        assert {p.name for p in kept.iterdir()} == {
+            "config.json", "metrics.jsonl", "policy.npz", "summary.json", "train.log"}
+        assert "target" in (kept / "train.log").read_text()
