@@ -143,7 +143,8 @@ def parse_args(argv=None):
     parser.add_argument("--cold", action="store_true",
                         help="time-to-target: each run compiles into an empty cache of its own")
     parser.add_argument("--keep", default=None,
-                        help="time-to-target: copy each run folder (no checkpoints; with train.log, its output) into KEEP/seed<N>")
+                        help="time-to-target: copy each run folder (no checkpoints; with "
+                             "train.log, its output) into KEEP/seed<N>")
     parser.add_argument("--preset", default="default", choices=sorted(config_lib.PRESETS),
                         help="config preset the env and PPO settings come from; default: %(default)s")
     parser.add_argument("--devices", type=int, nargs="+", default=None,
