@@ -21,7 +21,7 @@ from mujoco import mjx
 from mjx_landing import config as config_lib
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
-from mjx_landing import models, ppo, runfolder, training, wrappers
+from mjx_landing import files, models, ppo, runfolder, training, wrappers
 from mjx_landing import physics as P
 
 
@@ -241,8 +241,8 @@ def bench_time_to_target(args) -> list[dict]:
                     lines.append(line)
             wall = time.perf_counter() - t
             if os.path.isdir(out):  # the log travels with the run folder (--keep)
-                with open(os.path.join(out, runfolder.TRAIN_LOG), "w") as f:
-                    f.writelines(lines)
+                files.atomic_write(os.path.join(out, runfolder.TRAIN_LOG),
+                                   lambda f: f.write("".join(lines).encode()))
             if proc.returncode != 0:
                 rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
                 continue

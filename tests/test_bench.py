@@ -4,7 +4,7 @@ seed through train.py and reports the median."""
 
 import json
 
-from mjx_landing import bench
+from mjx_landing import bench, runfolder
 
 
 def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, capsys):
@@ -47,5 +47,5 @@ def test_time_to_target_runs_each_seed_and_prints_the_median(capsys, tmp_path):
     for seed in (0, 1):
         kept = tmp_path / "kept" / f"seed{seed}"
         assert {p.name for p in kept.iterdir()} == {
-            "config.json", "metrics.jsonl", "policy.npz", "summary.json", "train.log"}
-        assert "target" in (kept / "train.log").read_text()
+            runfolder.CONFIG, runfolder.METRICS, runfolder.POLICY, runfolder.SUMMARY, runfolder.TRAIN_LOG}
+        assert "target" in (kept / runfolder.TRAIN_LOG).read_text()
