@@ -40,6 +40,8 @@ ON = EnvConfig(action_delay=(0, 2), obs_noise_pos=(0.0, 0.1), obs_noise_vel=(0.0
                mass_scale=(0.8, 1.2), thrust_scale=(0.9, 1.1), wheel_friction=(0.5, 1.0),
                command_change_prob=0.5)
 HOLD = range(13, 18)
+# The tests of the one batch share one worker, so that it is stepped once per run of the suite.
+ONE_BATCH = pytest.mark.xdist_group("randomize_runs")
 SCALES = {13: (0.8, 1.0), 14: (1.2, 1.0), 15: (1.0, 0.9), 16: (1.0, 1.1), 17: (1.0, 1.0)}  # (mass, thrust)
 
 
@@ -163,6 +165,7 @@ def test_robust_preset_holds_the_issue_ranges_on_the_default_ppo_settings():
     check_ranges(e)
 
 
+@ONE_BATCH
 def test_zero_width_ranges_give_the_episode_without_randomisation_bit_for_bit(runs):
     """Rows 0-8: every randomisation in the program, each drawn from a zero-width range at
     its neutral value (a command change at step 5 to the task it has), against the env
@@ -188,6 +191,7 @@ def test_neutral_draws_are_neutral(off_env):
         assert int(d.change_step) == randomize.NEVER
 
 
+@ONE_BATCH
 def test_the_randomised_step_compiles_once_for_every_draw(runs):
     """60 steps of 22 environments with 22 different domains: one program."""
     assert runs["step"]._cache_size() == 1
@@ -246,6 +250,7 @@ def test_drawn_mass_thrust_and_friction_are_the_simulated_ones(env):
     assert env.episode_physics(d).pid_gains.mass == C.CF_MASS and env.episode_physics(d).pid_gains.kf == C.CF_KF
 
 
+@ONE_BATCH
 def test_heavier_or_weaker_drone_sags_as_its_simulated_mass_and_thrust_say(runs, env):
     """Rows 13-17 hold their start position on a parked UGV for 12 s. The PID commands
     kp e + ki I + m g for its nominal mass m; the rotors give thrust x that, the drone
@@ -265,6 +270,7 @@ def test_heavier_or_weaker_drone_sags_as_its_simulated_mass_and_thrust_say(runs,
     assert error[(1.0, 0.9)] > 0.01 and error[(1.0, 1.1)] < -0.01
 
 
+@ONE_BATCH
 def test_tyre_friction_changes_the_ugv_and_is_what_its_contacts_carry(runs, env):
     on = runs["on"]
     ugv = on["ugv"]  # (T, 22, 2) measured speed, yaw rate
@@ -282,6 +288,7 @@ def test_tyre_friction_changes_the_ugv_and_is_what_its_contacts_carry(runs, env)
         np.testing.assert_allclose(friction[row], value, rtol=1e-6)
 
 
+@ONE_BATCH
 def test_delayed_actions_arrive_k_steps_late(runs):
     """With delay K, the policy's outputs move the drone exactly as the same outputs
     handed over K steps later with no delay (zero offsets, hold position, before)."""
@@ -293,6 +300,7 @@ def test_delayed_actions_arrive_k_steps_late(runs):
     np.testing.assert_array_equal(buffer[9], runs["plan"][-3:, 9].astype(np.float32))
 
 
+@ONE_BATCH
 def test_observation_noise_reaches_the_policy_only(runs):
     """Row 11 is row 0 with sigma 0.05 m / 0.2 m/s: physics, reward and termination equal,
     the observed relative position and velocity noisy by those sigmas, the task exact."""
@@ -307,6 +315,7 @@ def test_observation_noise_reaches_the_policy_only(runs):
     assert len(np.unique(noise[:, 0])) == STEPS  # drawn anew every step
 
 
+@ONE_BATCH
 def test_a_command_change_switches_the_ugv_and_the_observation(runs):
     """Row 12 is row 4 (0.2 m/s straight) switching to (0.2, +pi/4) from policy step 8."""
     on = runs["on"]
@@ -321,6 +330,7 @@ def test_a_command_change_switches_the_ugv_and_the_observation(runs):
     assert abs(on["ugv"][-10:, 12, 0].mean() - 0.2) < 0.03
 
 
+@ONE_BATCH
 def test_a_nonfinite_randomised_state_ends_masked_and_counted(runs):
     states, step = runs["last"], runs["step"]
     broken = 14
