@@ -40,9 +40,9 @@ ON = EnvConfig(action_delay=(0, 2), obs_noise_pos=(0.0, 0.1), obs_noise_vel=(0.0
                mass_scale=(0.8, 1.2), thrust_scale=(0.9, 1.1), wheel_friction=(0.5, 1.0),
                command_change_prob=0.5)
 HOLD = range(13, 18)
+SCALES = {13: (0.8, 1.0), 14: (1.2, 1.0), 15: (1.0, 0.9), 16: (1.0, 1.1), 17: (1.0, 1.0)}  # (mass, thrust)
 # The tests of the one batch share one worker, so that it is stepped once per run of the suite.
 ONE_BATCH = pytest.mark.xdist_group("randomize_runs")
-SCALES = {13: (0.8, 1.0), 14: (1.2, 1.0), 15: (1.0, 0.9), 16: (1.0, 1.1), 17: (1.0, 1.0)}  # (mass, thrust)
 
 
 def zero_width(config: EnvConfig, nominal_friction: float) -> EnvConfig:
