@@ -252,9 +252,11 @@ def scaling(report, args, train_rates: dict) -> None:
 
 
 def time_to_target(report, args) -> None:
-    """Each seed's summary.json figures, then their median (None unless every seed reached it)."""
-    rows = bench_time_to_target(args)
-    for row in rows:
+    """Each seed's summary.json figures as its run ends, then their median (None unless
+    every seed reached it)."""
+    rows = []
+    for row in bench_time_to_target(args):
+        rows.append(row)
         report.emit("time_to_target", row.get("num_envs"), row.get("time_to_target_s"), "s",
                     devices=row.get("device", {}).get("count"),  # the run's, not the sweep's
                     **{k: v for k, v in row.items() if k not in ("num_envs", "device", "versions")})

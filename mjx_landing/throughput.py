@@ -11,6 +11,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
@@ -219,13 +220,13 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
     }
 
 
-def bench_time_to_target(args) -> list[dict]:
+def bench_time_to_target(args) -> Iterator[dict]:
     """``train.py`` once per seed (a subprocess each, as a user runs it, ``--train-args``
-    added); each seed's summary.json figures. ``--cold``: each run compiles into an empty
-    cache of its own; otherwise they share ``--compile-cache`` (the first fills it)."""
+    added); yields each seed's summary.json figures as its run ends, so that a sweep cut
+    short keeps the seeds it finished. ``--cold``: each run compiles into an empty cache of
+    its own; otherwise they share ``--compile-cache`` (the first fills it)."""
     import shlex
 
-    rows = []
     with tempfile.TemporaryDirectory(prefix="mjx_landing_ttt_") as tmp:
         for seed in args.seeds:
             out = os.path.join(tmp, f"seed{seed}")
@@ -244,15 +245,14 @@ def bench_time_to_target(args) -> list[dict]:
                 files.atomic_write(os.path.join(out, runfolder.TRAIN_LOG),
                                    lambda f: f.write("".join(lines).encode()))
             if proc.returncode != 0:
-                rows.append({"seed": seed, "error": f"train.py exited {proc.returncode}"})
+                yield {"seed": seed, "error": f"train.py exited {proc.returncode}"}
                 continue
             with open(os.path.join(out, runfolder.SUMMARY)) as f:
                 summary = json.load(f)
-            rows.append({**summary, "process_wall_s": round(wall, 2), "cold_cache": bool(args.cold)})
             if args.keep:  # the run folder, without its checkpoints
                 keep = os.path.join(args.keep, f"seed{seed}")
                 shutil.rmtree(keep, ignore_errors=True)
                 shutil.copytree(out, keep, ignore=shutil.ignore_patterns(runfolder.CHECKPOINTS, runfolder.LOCK))
-    return rows
+            yield {**summary, "process_wall_s": round(wall, 2), "cold_cache": bool(args.cold)}
 
 

@@ -3,8 +3,9 @@ notice replaces the traceback, exit status 130), and its time-to-target figure r
 seed through train.py and reports the median."""
 
 import json
+import os
 
-from mjx_landing import bench, runfolder
+from mjx_landing import bench, runfolder, throughput
 
 
 def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, capsys):
@@ -49,3 +50,47 @@ def test_time_to_target_runs_each_seed_and_prints_the_median(capsys, tmp_path):
         assert {p.name for p in kept.iterdir()} == {
             runfolder.CONFIG, runfolder.METRICS, runfolder.POLICY, runfolder.SUMMARY, runfolder.TRAIN_LOG}
         assert "target" in (kept / runfolder.TRAIN_LOG).read_text()
+
+
+def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, capsys, tmp_path):
+    """Ctrl-C while seed 1 trains: seed 0's line was printed (and appended to --out) when its
+    run ended, no median follows, seed 2 never starts, exit status 130."""
+    started = []
+    popen = throughput.subprocess.Popen
+
+    class FakeTrainPy:  # subprocess.Popen as the benchmark uses it for train.py (git runs as it is)
+        def __new__(cls, cmd, **kwargs):
+            return super().__new__(cls) if cmd[1].endswith("train.py") else popen(cmd, **kwargs)
+
+        def __init__(self, cmd, **_):
+            seed, out = int(cmd[cmd.index("--seed") + 1]), cmd[cmd.index("--out") + 1]
+            started.append(seed)
+            self.returncode = 0
+            self.stdout = self.progress(seed, out)
+
+        @staticmethod
+        def progress(seed, out):
+            yield f"seed {seed} training\n"
+            if seed == 1:
+                raise KeyboardInterrupt  # the Ctrl-C, while the benchmark reads the run's output
+            os.makedirs(out)
+            summary = {"target_reached": True, "time_to_target_s": 42.0, "num_envs": 64, "seed": seed,
+                       "device": {"count": 1}}
+            with open(os.path.join(out, runfolder.SUMMARY), "w") as f:
+                json.dump(summary, f)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(throughput.subprocess, "Popen", FakeTrainPy)
+    lines = tmp_path / "ttt.jsonl"
+    assert bench.main(["--figures", "time-to-target", "--seeds", "0", "1", "2", "--out", str(lines)]) == 130
+    out, err = capsys.readouterr()
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [(r["figure"], r["seed"], r["value"]) for r in rows] == [("time_to_target", 0, 42.0)]
+    assert [json.loads(line)["seed"] for line in lines.read_text().splitlines()] == [0]
+    assert started == [0, 1]
+    assert err.strip().splitlines()[-1].startswith("[bench] interrupted:")
