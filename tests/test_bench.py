@@ -56,12 +56,8 @@ def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, cap
     """Ctrl-C while seed 1 trains: seed 0's line was printed (and appended to --out) when its
     run ended, no median follows, seed 2 never starts, exit status 130."""
     started = []
-    popen = throughput.subprocess.Popen
 
-    class FakeTrainPy:  # subprocess.Popen as the benchmark uses it for train.py (git runs as it is)
-        def __new__(cls, cmd, **kwargs):
-            return super().__new__(cls) if cmd[1].endswith("train.py") else popen(cmd, **kwargs)
-
+    class FakeTrainPy:  # subprocess.Popen as the benchmark uses it for train.py
         def __init__(self, cmd, **_):
             seed, out = int(cmd[cmd.index("--seed") + 1]), cmd[cmd.index("--out") + 1]
             started.append(seed)
@@ -85,6 +81,7 @@ def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, cap
         def __exit__(self, *exc):
             return False
 
+    monkeypatch.setattr(bench, "_git_commit", lambda: None)  # the only other subprocess
     monkeypatch.setattr(throughput.subprocess, "Popen", FakeTrainPy)
     lines = tmp_path / "ttt.jsonl"
     assert bench.main(["--figures", "time-to-target", "--seeds", "0", "1", "2", "--out", str(lines)]) == 130
