@@ -176,12 +176,23 @@ class TrainConfig:
     """Run folder to continue from its last checkpoint: its config.json gives every default
     (flags such as --num-timesteps override it); the step count continues."""
     target_success: float | None = None
-    """Stop as soon as one evaluation lands at least this fraction of the episodes of every
-    training task (the unseen task is reported, not used to stop); None: train all
-    --num-timesteps."""
-    eval_episodes: int = 64
+    """Stop at the first evaluation in which every training task shows this success: its
+    landings pass the one-sided binomial test of ``mjx_landing.stop_rule`` (a task 3 points
+    under the target passes an evaluation with probability <= 5 %); the unseen task is
+    reported, never waited on. None: train all --num-timesteps."""
+    eval_episodes: int = 96
     """Deterministic evaluation episodes per task (each training task and the unseen one),
     stepped inside the training batch; a new evaluation starts when one ends."""
+    eval_episodes_per_row: int = 4
+    """Evaluation episodes each evaluation environment runs back to back, assigned before
+    the evaluation starts (so short episodes are not favoured): ceil(eval_episodes / this)
+    environments per task ride in the batch."""
+    eval_conditions: str = "nominal"
+    """What the evaluation's episodes draw: "nominal" (every randomisation off, the paper's
+    start pose: the paper and default presets) or "training" (the start poses, latency,
+    noise, mass, thrust, friction and command changes the run trains with). Either way the
+    tasks are the listed ones and the unseen one, and every evaluation starts from the
+    same keys, so successive evaluations compare like with like."""
     checkpoint_every: float = 60.0
     """Seconds of wall time between checkpoints of the whole training state (one is also
     written when the run ends or is stopped); 0: only then."""
@@ -342,7 +353,9 @@ def _robust() -> TrainConfig:
         thrust_scale=(0.9, 1.1), wheel_friction=(0.5, 1.0), task_box=((0.0, 0.4), (-1.0, 1.0)),
         command_change_prob=0.5,
     )
-    return dataclasses.replace(default, env=env, out="runs/robust")
+    # Judged under the conditions it trains for, and to issue 15's bar for every condition.
+    return dataclasses.replace(default, env=env, out="runs/robust", eval_conditions="training",
+                               target_success=0.9)
 
 
 PRESETS = {
@@ -370,10 +383,20 @@ def shaping_discount_of(env: EnvConfig, ppo_discount: float = PAPER_DISCOUNT) ->
     return dataclasses.replace(env, shaping_discount=ppo_discount)
 
 
+EVAL_CONDITIONS = ("nominal", "training")
+"""``TrainConfig.eval_conditions``' choices."""
+
+
+def eval_rows_per_task(cfg: TrainConfig) -> int:
+    """Evaluation environments of each task: ``eval_episodes`` run
+    ``eval_episodes_per_row`` at a time (the last rows may run one fewer)."""
+    return -(-cfg.eval_episodes // cfg.eval_episodes_per_row)
+
+
 def num_eval_envs(cfg: TrainConfig) -> int:
-    """Evaluation episodes stepped beside the training batch: ``eval_episodes`` of each
-    training task and of the unseen one."""
-    return cfg.eval_episodes * (len(cfg.env.tasks) + 1)
+    """Evaluation environments stepped beside the training batch, over every task (the
+    training tasks and the unseen one)."""
+    return eval_rows_per_task(cfg) * (len(cfg.env.tasks) + 1)
 
 
 def physics_steps_per_env_step(env: EnvConfig) -> int:

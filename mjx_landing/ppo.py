@@ -9,11 +9,15 @@ training steps::
     minibatch_step -> sgd_step -> training_step (unroll, normaliser, SGD)
 
 Evaluation runs inside the training step: the evaluation's environments ride in the same
-batch as the training environments (the physics compiles once, in one program), are
-driven by the deterministic policy of the snapshot taken when the evaluation began, and
-stop counting the moment their episode ends. So an evaluation costs what its episodes
-cost -- a few percent of the batch while they run -- and ends as soon as its last episode
-does; ``begin_evaluation`` then takes the next snapshot.
+batch as the training environments (the physics compiles once, in one program) and are
+driven by the deterministic policy of the snapshot taken when the evaluation began. Each
+evaluation environment (a row) runs a quota of episodes of one task back to back, fixed
+before the evaluation starts, so a few rows (under 3 % of the default batch) run all the
+episodes and short episodes are not favoured; a row stops counting once its quota has
+ended. Every evaluation starts from the same keys: successive snapshots meet the same
+start poses and draws. The step reports each task's landings and episodes still to end,
+from which the host (``stop_rule``) decides when the evaluation is over;
+``begin_evaluation`` then takes the next snapshot.
 
 ``LoopState`` holds everything a run needs to continue exactly: parameters, Adam state,
 observation normaliser, every environment's state, the evaluation in flight and the PRNG
@@ -70,10 +74,17 @@ class Evaluation:
     """The deterministic evaluation in flight on this device."""
 
     policy: tuple  # (normaliser, policy parameters): the snapshot being evaluated
+    key: jax.Array  # (2,) uint32: every evaluation's episodes start from this key
     task: jax.Array  # (E,) int32, index into the evaluation tasks
-    active: jax.Array  # (E,) bool: episode still running
+    quota: jax.Array  # (E,) int32, episodes the row runs back to back
+    ended: jax.Array  # (E,) int32, of those, the ones that have ended
     totals: dict  # name -> (K,) sums over this device's ended episodes, per task
     policy_steps: jax.Array  # () int32, policy steps since it began
+
+    @property
+    def active(self) -> jax.Array:
+        """(E,) bool: the row still has an episode running."""
+        return self.ended < self.quota
 
 
 @struct.dataclass
@@ -90,7 +101,8 @@ class StepReport:
 
     episodes: dict  # name -> () sums over the training episodes that ended in this step
     evaluation: dict  # name -> (K,) sums over the evaluation's ended episodes so far
-    evaluation_running: jax.Array  # () evaluation episodes still running
+    evaluation_remaining: jax.Array  # (K,) the evaluation's episodes still to end, per task
+    evaluation_running: jax.Array  # () evaluation rows still running an episode
     losses: dict  # name -> () loss terms, averaged over the SGD passes
     stop: jax.Array  # () True if any process asked to stop
 
@@ -133,16 +145,26 @@ def _where(mask, new, old):
     return jax.tree.map(pick, new, old)
 
 
+def eval_quota(row, num_tasks: int, rows_per_task: int, episodes: int):
+    """Episodes that evaluation row ``row`` (global index; its task is ``row mod
+    num_tasks``) runs: ``episodes`` per task shared over its ``rows_per_task`` rows, the
+    first ones taking one more where they do not divide."""
+    rank = row // num_tasks  # the row's place among its task's rows
+    return episodes // rows_per_task + (rank < episodes % rows_per_task)
+
+
 def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: int,
-                  num_eval_tasks: int, devices: int) -> Programs:
+                  num_eval_tasks: int, eval_episodes: int, devices: int) -> Programs:
     """The stages for ``env`` (wrapped for training: batched, episodic, auto-resetting) and
     ``eval_env`` (wrapped the same way, its reset giving the evaluation's tasks).
 
-    ``num_envs`` and ``num_eval_envs`` are totals over all devices of all processes,
-    ``devices`` that device count.
+    ``num_envs`` and ``num_eval_envs`` (the evaluation's rows) are totals over all devices
+    of all processes, ``devices`` that device count; ``eval_episodes`` the episodes of
+    each evaluation task, shared over its num_eval_envs / num_eval_tasks rows.
     """
     n = num_envs // devices  # training environments per device
     e = num_eval_envs // devices  # evaluation environments per device
+    rows_per_task = num_eval_envs // num_eval_tasks
     unrolls = p.batch_size * p.num_minibatches // num_envs  # unrolls of every env per update
     nets = make_networks(env.observation_size, env.action_size, p)
     make_policy = ppo_networks.make_inference_fn(nets)
@@ -153,27 +175,31 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
     # --- The evaluation ------------------------------------------------------------------
     def new_evaluation(learner: Learner, key) -> tuple[object, Evaluation]:
         states = eval_env.reset(jax.random.split(key, e))
+        row = wrappers.batch_offset(e) + jnp.arange(e)  # (E,) global row index
         evaluation = Evaluation(  # tasks as the balanced reset assigned them
             policy=(learner.normalizer, learner.params.policy),
-            task=wrappers.balanced_task_indices(e, num_eval_tasks, wrappers.batch_offset(e)).astype(jnp.int32),
-            active=jnp.ones((e,), bool),
+            key=key,
+            task=wrappers.balanced_task_indices(e, num_eval_tasks, row[0]).astype(jnp.int32),
+            quota=eval_quota(row, num_eval_tasks, rows_per_task, eval_episodes).astype(jnp.int32),
+            ended=jnp.zeros((e,), jnp.int32),
             totals={k: jnp.zeros((num_eval_tasks,)) for k in ("episodes", *states.info["episode_metrics"])},
             policy_steps=jnp.zeros((), jnp.int32),
         )
         return states, evaluation
 
     def record(evaluation: Evaluation, before, after):
-        """Counts the evaluation episodes that ended in this policy step and freezes them."""
+        """Counts the evaluation episodes that ended in this policy step; a row whose quota
+        has ended is frozen, never counted again (the others run their next episode)."""
         ended = evaluation.active & (after.info["episode_done"] > 0)  # (E,)
         per_task = jax.nn.one_hot(evaluation.task, num_eval_tasks) * ended[:, None]  # (E, K)
         totals = dict(evaluation.totals)
         totals["episodes"] = totals["episodes"] + per_task.sum(0)
         for k, v in after.info["episode_metrics"].items():
             totals[k] = totals[k] + v @ per_task
-        active = evaluation.active & ~ended
-        evaluation = evaluation.replace(active=active, totals=totals,
-                                        policy_steps=evaluation.policy_steps + jnp.any(evaluation.active))
-        return _where(active, after, before), evaluation  # an ended episode is frozen, never counted again
+        running = evaluation.active
+        evaluation = evaluation.replace(ended=evaluation.ended + ended, totals=totals,
+                                        policy_steps=evaluation.policy_steps + jnp.any(running))
+        return _where(evaluation.active, after, before), evaluation
 
     # --- SGD ----------------------------------------------------------------------------
     def minibatch_step(carry, data: types.Transition, normalizer, h: Hyper):
@@ -248,6 +274,8 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
         report = StepReport(
             episodes=jax.lax.psum(jax.tree.map(jnp.sum, ended), AXIS),
             evaluation=jax.lax.psum(evaluation.totals, AXIS),
+            evaluation_remaining=jax.lax.psum(
+                jax.nn.one_hot(evaluation.task, num_eval_tasks).T @ (evaluation.quota - evaluation.ended), AXIS),
             evaluation_running=jax.lax.psum(jnp.sum(evaluation.active), AXIS),
             losses=jax.lax.pmean(jax.tree.map(jnp.mean, losses), AXIS),
             stop=jax.lax.psum(stop_request.astype(jnp.int32), AXIS) > 0,
@@ -268,10 +296,8 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
         return strip_weak_types(LoopState(learner, states, evaluation, key))
 
     def begin_evaluation(state: LoopState) -> LoopState:
-        key, key_eval = jax.random.split(state.key)
-        eval_states, evaluation = new_evaluation(state.learner, key_eval)
-        return strip_weak_types(state.replace(env=_put_rows(state.env, n, eval_states),
-                                               evaluation=evaluation, key=key))
+        eval_states, evaluation = new_evaluation(state.learner, state.evaluation.key)
+        return strip_weak_types(state.replace(env=_put_rows(state.env, n, eval_states), evaluation=evaluation))
 
     return Programs(
         init=jax.pmap(init, axis_name=AXIS, in_axes=(0, None)),

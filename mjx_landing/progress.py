@@ -20,8 +20,10 @@ def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
     ``totals``: name -> (K,) sums over the ended episodes of each task, "episodes" their
     count; tasks 0..K-2 are the training tasks, K-1 the unseen one. ``eval/episode_<name>``
     are means over the training tasks' episodes (Brax's names), ``eval/task<i>/landed``
-    each training task's success, ``eval/worst_task_landed`` the lowest of those, and
-    ``eval/unseen/<name>`` the unseen task's rates.
+    each training task's success over its ``eval/task<i>/episodes`` ended episodes,
+    ``eval/worst_task_landed`` the lowest of those, and ``eval/unseen/<name>`` the unseen
+    task's rates over the ``eval/unseen/episodes`` it ended (an evaluation over early, once
+    every training task's verdict is certain, may have ended few or none of them).
     """
     t = num_training_tasks
     totals = {k: np.asarray(v, dtype=np.float64) for k, v in totals.items()}
@@ -36,7 +38,10 @@ def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
     row["eval/avg_episode_length"] = totals["length"][:t].sum() / count
     row["eval/time_to_land_s"] = totals["time_to_land"][:t].sum() / max(totals["landed"][:t].sum(), 1)
     row.update({f"eval/task{i}/landed": landed[i] for i in range(t)})
+    row.update({f"eval/task{i}/episodes": episodes[i] for i in range(t)})
+    row["eval/tasks"] = t
     row["eval/worst_task_landed"] = landed[:t].min()
+    row["eval/unseen/episodes"] = episodes[t]
     for name in ("landed", "collided", "out_of_bounds", "timed_out"):
         row[f"eval/unseen/{name}"] = per_task(name)[t]
     return {k: float(v) for k, v in row.items()}
@@ -167,10 +172,13 @@ class Progress:
     def evaluation(self, step: int, policy_step: int, row: dict, seconds: float) -> None:
         """A finished evaluation of the policy of ``policy_step``, seen at ``step``."""
         now = time.time()
-        self.say(f"{self._head(step, now)} | eval of step {policy_step:,}: success "
+        passed = ""
+        if "eval/tasks_passed" in row:
+            passed = f"target met on {row['eval/tasks_passed']:.0f}/{row['eval/tasks']:.0f} tasks, "
+        self.say(f"{self._head(step, now)} | eval of step {policy_step:,}: {passed}success "
                  f"{100 * row['eval/episode_landed']:.1f}% (worst task {100 * row['eval/worst_task_landed']:.1f}%, "
-                 f"unseen {100 * row['eval/unseen/landed']:.1f}%), reward {row['eval/episode_reward']:.2f}, "
-                 f"{seconds:.1f} s")
+                 f"unseen {100 * row['eval/unseen/landed']:.1f}% of {row['eval/unseen/episodes']:.0f}), "
+                 f"reward {row['eval/episode_reward']:.2f}, {row['eval/episodes']:.0f} episodes in {seconds:.1f} s")
         self._scalars(policy_step, row, flush=True)
 
     def _scalars(self, step: int, values: dict, flush: bool = False) -> None:

@@ -21,14 +21,14 @@ import jax
 import numpy as np
 
 from mjx_landing import cache, checkpoints, compat, distributed, export, files, ppo, progress
-from mjx_landing import randomize, runfolder, signals, wrappers
+from mjx_landing import randomize, runfolder, signals, stop_rule, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing.config import TrainConfig, num_eval_envs, shaping_discount_of
 from mjx_landing.validation import ConfigError, check
 
 FIXED_ON_RESUME = {"ppo": ("hidden_sizes", "activation", "normalize_observations", "num_envs"),
-                   "": ("eval_episodes",)}
+                   "": ("eval_episodes", "eval_episodes_per_row")}
 """Settings a checkpoint's arrays depend on: a resumed run cannot change them."""
 
 
@@ -64,18 +64,25 @@ class Setup:
     devices: int  # over all processes
     local_devices: int
     steps_per_update: int  # env steps of one training step, all devices
-    num_eval_envs: int
+    num_eval_envs: int  # evaluation rows, all devices
+    landings_needed: int | None  # per training task, for the target (None: no target)
 
 
 # --- Set-up -----------------------------------------------------------------------------------
 def environments(cfg: TrainConfig):
     """(the training env, it wrapped for training, the evaluation env wrapped alike): the
     evaluation's tasks are the training tasks, exact, then the unseen one, under nominal
-    conditions (``randomize.nominal``), in a state of the training envs' layout."""
+    conditions (``randomize.nominal``) or, with ``eval_conditions`` "training", drawing the
+    training's randomisation (a command change takes its new task from the training's task
+    box), in a state of the training envs' layout."""
     env = landing_env.LandingEnv(cfg.env)
     judged = dataclasses.replace(cfg.env, tasks=(*cfg.env.tasks, C.UNSEEN_TASK), task_jitter=(0.0, 0.0),
                                  task_box=None)
-    judge = landing_env.LandingEnv(judged, physics=env.physics, draws=randomize.nominal(cfg.env))
+    if cfg.eval_conditions == "training":
+        draws = dataclasses.replace(judged, task_box=cfg.env.task_box)
+    else:
+        draws = randomize.nominal(cfg.env)
+    judge = landing_env.LandingEnv(judged, physics=env.physics, draws=draws)
     wrap = lambda e: wrappers.wrap_for_training(e, cfg.env.episode_length)
     return env, wrap(env), wrap(judge)
 
@@ -94,10 +101,12 @@ def setup(cfg: TrainConfig) -> Setup:
     eval_envs = num_eval_envs(cfg)
     programs = ppo.make_programs(train_env, eval_env, cfg.ppo, num_envs=cfg.ppo.num_envs,
                                  num_eval_envs=eval_envs, num_eval_tasks=len(cfg.env.tasks) + 1,
-                                 devices=devices)
+                                 eval_episodes=cfg.eval_episodes, devices=devices)
     p = cfg.ppo
+    needed = None if cfg.target_success is None else stop_rule.landings_needed(cfg.target_success,
+                                                                             cfg.eval_episodes)
     return Setup(cfg, env, programs, distributed.is_lead(), devices, local,
-                 p.batch_size * p.num_minibatches * p.unroll_length, eval_envs)
+                 p.batch_size * p.num_minibatches * p.unroll_length, eval_envs, needed)
 
 
 def check_resumable(cfg: TrainConfig, run_dir: pathlib.Path) -> None:
@@ -177,7 +186,9 @@ class Run:
         self.meta = export.policy_metadata(s.cfg, s.env)
         self.train_s = 0.0  # seconds of training steps in this process, compiling left out
         self.trained = 0  # env steps trained in this process
+        self.checkpoint_s = 0.0  # seconds the loop spent on checkpoints (copies to host, waits)
         self.checkpointed = time.time()
+        self.writer = checkpoints.Writer(run_dir) if s.lead else None
         self.compiling_calls = {"training_step": 0, "begin_evaluation": 0}  # > 1: built again
 
     def _call(self, name: str, program, *args):
@@ -186,6 +197,11 @@ class Run:
         out = program(*args)
         self.compiling_calls[name] += self.clock.built > built
         return out
+
+    def close(self) -> None:
+        """Waits for the checkpoint write in flight, if any."""
+        if self.writer is not None:
+            self.writer.close()
 
     def begin_evaluation(self) -> None:
         self.state = self._call("begin_evaluation", self.s.programs.begin_evaluation, self.state)
@@ -197,12 +213,17 @@ class Run:
                 export.save_policy(self.run_dir / runfolder.POLICY, params[0], params[1],
                                    {**self.meta, "env_steps": int(step)})
 
-    def save_checkpoint(self) -> None:
+    def save_checkpoint(self, wait: bool = False) -> None:
+        """Hands a host copy of the state to the checkpoint writer; training goes on while it
+        writes. ``wait``: return once it is written (the run's last checkpoint)."""
+        t = time.time()
         if self.s.lead:
-            with self.writes(self.book.step):
-                book = {**dataclasses.asdict(self.book), "elapsed_s": self.report.elapsed()}
-                checkpoints.save(self.run_dir, self.book.step, host(self.state), {"book": book})
+            book = {**dataclasses.asdict(self.book), "elapsed_s": self.report.elapsed()}
+            self.writer.submit(self.book.step, host(checkpoints.stored(self.state)), {"book": book})
+            if wait:
+                self.writer.wait()
         self.checkpointed = time.time()
+        self.checkpoint_s += self.checkpointed - t
 
     def step(self, hyper, stop_request: bool) -> ppo.StepReport:
         """One training step; returns its report (the host waits for it)."""
@@ -216,11 +237,32 @@ class Run:
         self.trained += self.s.steps_per_update
         return report
 
+    def verdicts(self, report: ppo.StepReport):
+        """The training tasks' stop_rule verdicts (T,) so far; None without a target."""
+        if self.s.landings_needed is None:
+            return None
+        t = len(self.s.cfg.env.tasks)
+        return stop_rule.verdicts(report.evaluation["landed"][:t], report.evaluation_remaining[:t],
+                                  self.s.landings_needed)
+
+    def evaluation_over(self, report: ppo.StepReport) -> bool:
+        """Its outcome is certain (``stop_rule.decided``; the unseen task is not waited
+        on); without a target, every evaluation episode has ended."""
+        verdicts = self.verdicts(report)
+        if verdicts is None:
+            return int(report.evaluation_running) == 0
+        return stop_rule.decided(verdicts)
+
     def finished_evaluation(self, report: ppo.StepReport) -> bool:
         """Scores a finished evaluation, logs it, saves its policy; True if it reached the
         target. Then the next evaluation begins (unless the target ends the run)."""
         book, cfg = self.book, self.s.cfg
         row = progress.evaluation_scores(report.evaluation, len(cfg.env.tasks))
+        verdicts = self.verdicts(report)
+        if verdicts is not None:
+            row.update({f"eval/task{i}/verdict": float(v) for i, v in enumerate(verdicts)})
+            row["eval/tasks_passed"] = float(np.sum(verdicts == stop_rule.PASS))
+            row["eval/landings_needed"] = float(self.s.landings_needed)
         seconds = self.report.elapsed() - book.eval_began_s
         row.update({"eval/seconds": seconds, "eval/seen_at_step": book.step,
                     "training/sps": self.trained / self.train_s if self.train_s else 0.0,
@@ -233,8 +275,7 @@ class Run:
         self.report.evaluation(book.step, book.eval_step, row, seconds)
         book.evaluations += 1
         self.save_policy(ppo.first(self.state.evaluation.policy), book.eval_step)
-        per_task = [row[f"eval/task{i}/landed"] for i in range(len(cfg.env.tasks))]
-        if cfg.target_success is not None and min(per_task) >= cfg.target_success:
+        if verdicts is not None and np.all(verdicts == stop_rule.PASS):
             book.target_step, book.target_s = book.eval_step, self.report.elapsed()
             return True
         self.begin_evaluation()
@@ -256,7 +297,7 @@ def loop(run: Run, stop: signals.StopRequest) -> int | None:
                 book.eval_began_s = run.report.elapsed() - run.train_s
             first = False
         run.report.training(book.step, report.episodes, report.losses)
-        if int(report.evaluation_running) == 0 and run.finished_evaluation(report):
+        if run.evaluation_over(report) and run.finished_evaluation(report):
             return None
         if bool(report.stop) or (stop.requested and jax.process_count() == 1):
             return stop.signum if stop.signum is not None else int(signal.SIGTERM)
@@ -283,6 +324,9 @@ def summary(run: Run, started: float, stopped_by: int | None) -> dict:
         "eval_s": round(run.train_s * eval_share, 2),
         "eval_s_note": (f"evaluation episodes ride in the training batch: {s.num_eval_envs} of "
                         f"{cfg.ppo.num_envs + s.num_eval_envs} environments, that share of train_s"),
+        "checkpoint_s": round(run.checkpoint_s, 2),
+        "landings_needed": s.landings_needed,
+        "eval_episodes": cfg.eval_episodes,
         "env_steps_per_s": round(run.trained / run.train_s, 1) if run.train_s else None,
         "programs_built": clock.programs,
         "compiling_calls": run.compiling_calls,
@@ -302,7 +346,7 @@ def finish(run: Run, started: float, stopped_by: int | None) -> dict:
     if book.target_step is None:  # else policy.npz holds the policy that reached it
         learner = ppo.first(run.state.learner)
         run.save_policy((learner.normalizer, learner.params.policy), book.step)
-    run.save_checkpoint()
+    run.save_checkpoint(wait=True)
     result = summary(run, started, stopped_by)
     if run.s.lead:
         with run.writes(book.step):
@@ -328,10 +372,12 @@ def open_folder(s: Setup, run_dir: pathlib.Path) -> None:
 
 def announce(s: Setup, say) -> None:
     cfg = s.cfg
-    target = f", stopping at {100 * cfg.target_success:g} % on every task" if cfg.target_success is not None else ""
+    target = ""
+    if cfg.target_success is not None:
+        target = "; " + stop_rule.describe(cfg.target_success, cfg.eval_episodes)
     say(f"training on {s.devices} {jax.default_backend()} device(s), {cfg.ppo.num_envs} envs + "
-        f"{s.num_eval_envs} evaluation episodes, up to {cfg.ppo.num_timesteps:,} steps{target}; "
-        "compiling (a minute or more on a CPU)...")
+        f"{s.num_eval_envs} evaluation envs ({cfg.eval_episodes} per task, {cfg.eval_conditions} conditions), "
+        f"up to {cfg.ppo.num_timesteps:,} steps{target}; compiling (a minute or more on a CPU)...")
     per_device = (cfg.ppo.num_envs + s.num_eval_envs) // s.devices
     warning = compat.cpu_lapack_warning(per_device, jax.default_backend())
     if warning and s.lead:
@@ -404,10 +450,13 @@ def train(cfg: TrainConfig, stream=None, started: float | None = None) -> TrainR
             report = progress.Progress(cfg.ppo.num_timesteps, started, cfg.progress_seconds, stream,
                                        elapsed_offset=book.elapsed_s, writer=writer)
             run = Run(s, run_dir, state, book, report, clock, writes)
-            if fresh:  # builds it before the first step, not at the first evaluation's end
-                run.begin_evaluation()
-            stopped_by = loop(run, stop)
-            result = finish(run, started, stopped_by)
+            try:
+                if fresh:  # builds it before the first step, not at the first evaluation's end
+                    run.begin_evaluation()
+                stopped_by = loop(run, stop)
+                result = finish(run, started, stopped_by)
+            finally:
+                run.close()
     farewell(run, started, stopped_by, say)
     learner = ppo.first(run.state.learner)
     return TrainResult(run_dir, (learner.normalizer, learner.params.policy, learner.params.value),

@@ -2,7 +2,9 @@
 
 import math
 
-from mjx_landing.config import ACTIVATIONS, EnvConfig, TrainConfig, num_eval_envs, substeps
+from mjx_landing import stop_rule
+from mjx_landing.config import (ACTIVATIONS, EVAL_CONDITIONS, EnvConfig, TrainConfig, num_eval_envs,
+                                substeps)
 
 
 def check_ranges(config: EnvConfig) -> None:
@@ -102,6 +104,11 @@ def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) ->
             raise ConfigError(f"{flag(name)} must be positive, got {getattr(p, name)}")
     if cfg.eval_episodes < 1:
         raise ConfigError(f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")
+    if cfg.eval_episodes_per_row < 1:
+        raise ConfigError(f"--eval-episodes-per-row must be at least 1, got {cfg.eval_episodes_per_row}")
+    if cfg.eval_conditions not in EVAL_CONDITIONS:
+        raise ConfigError(f"--eval-conditions must be one of {', '.join(EVAL_CONDITIONS)}, got "
+                          f"{cfg.eval_conditions!r}")
     if cfg.devices is not None and cfg.devices < 1:
         raise ConfigError(f"--devices must be at least 1, got {cfg.devices}")
     if cfg.devices is not None and cfg.devices > local_devices:
@@ -120,8 +127,9 @@ def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) ->
         raise ConfigError(f"--batch-size {p.batch_size} does not divide evenly over {over}")
     eval_envs = num_eval_envs(cfg)
     if eval_envs % n_dev:
-        raise ConfigError(f"--eval-episodes {cfg.eval_episodes} x {len(e.tasks) + 1} tasks "
-                          f"({eval_envs} episodes) does not divide evenly over {over}")
+        raise ConfigError(f"the evaluation's {eval_envs} environments ({len(e.tasks) + 1} tasks x "
+                          f"--eval-episodes {cfg.eval_episodes} / --eval-episodes-per-row "
+                          f"{cfg.eval_episodes_per_row}, rounded up) do not divide evenly over {over}")
     if p.activation not in ACTIVATIONS:
         raise ConfigError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {p.activation!r}")
     if any(h <= 0 for h in p.hidden_sizes):
@@ -132,6 +140,11 @@ def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) ->
         raise ConfigError(f"--discounting must be in (0, 1], got {p.discounting}")
     if cfg.target_success is not None and not 0 <= cfg.target_success <= 1:
         raise ConfigError(f"--target-success must be a fraction in [0, 1], got {cfg.target_success}")
+    if cfg.target_success is not None and stop_rule.landings_needed(cfg.target_success, cfg.eval_episodes) is None:
+        raise ConfigError(f"--target-success {cfg.target_success:g} cannot be shown with --eval-episodes "
+                          f"{cfg.eval_episodes}: even {cfg.eval_episodes} landings of {cfg.eval_episodes} do not "
+                          f"rule out {100 * (cfg.target_success - stop_rule.MARGIN):g} % success; give at least "
+                          f"{stop_rule.fewest_episodes(cfg.target_success)} episodes")
     for name in ("checkpoint_every", "progress_seconds"):
         if not (getattr(cfg, name) >= 0 and math.isfinite(getattr(cfg, name))):
             raise ConfigError(f"{flag(name)} must be 0 or more seconds, got {getattr(cfg, name)}")

@@ -24,13 +24,14 @@ PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
 
 
 def batch_offset(batch_size: int):
-    """Global index of this device's first environment (0 outside ``pmap``)."""
+    """Global index of this device's first environment (0 outside ``pmap``). A ``pmap``
+    over several processes numbers its devices globally, so the axis index alone places a
+    device among every process's."""
     try:
         device = jax.lax.axis_index(PMAP_AXIS)
-        devices = jax.lax.psum(1, PMAP_AXIS)
     except NameError:  # not inside pmap: a single device
-        device, devices = 0, 1
-    return (jax.process_index() * devices + device) * batch_size
+        device = 0
+    return device * batch_size
 
 
 def balanced_task_indices(batch_size: int, num_tasks: int, offset=0):

@@ -29,3 +29,18 @@ DRIVER = (
     "env.LandingEnv = NaNInjectingEnv\n"
     "sys.exit(cli.train_main(sys.argv[1:]))\n"
 )
+
+
+def slow_checkpoints_driver(seconds: float) -> str:
+    """``DRIVER`` with every checkpoint write announced on stdout ("writing checkpoint
+    STEP") and slowed by ``seconds`` before it starts, as a slow disk would."""
+    return (
+        "import time\n"
+        "from mjx_landing import checkpoints\n"
+        "real_save = checkpoints.save\n"
+        "def slow_save(run_dir, step, *rest):\n"
+        "    print(f'writing checkpoint {step}', flush=True)\n"
+        f"    time.sleep({seconds})\n"
+        "    return real_save(run_dir, step, *rest)\n"
+        "checkpoints.save = slow_save\n"
+    ) + DRIVER

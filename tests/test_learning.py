@@ -25,11 +25,12 @@ STEP = 32 * 4 * 10  # env steps per update
 def test_success_rises_from_near_zero_to_a_clear_majority(tmp_path):
     from smoke_runs import CACHE
 
-    cfg = TrainConfig(env=TASK, ppo=PPO, out=str(tmp_path / "run"), eval_episodes=16, target_success=0.9,
+    # 64 evaluation episodes: a 90 % target needs 61 of them (the stop rule's test)
+    cfg = TrainConfig(env=TASK, ppo=PPO, out=str(tmp_path / "run"), eval_episodes=64, target_success=0.9,
                       checkpoint_every=0.0, progress_seconds=30, compile_cache=CACHE)
     result = training.train(cfg)
     rows = runfolder.read_metrics(tmp_path / "run" / "metrics.jsonl")
     success = [r["eval/task0/landed"] for r in rows]
     assert success[0] <= 0.1, success  # holding position: no landings
-    assert result.summary["target_reached"], success  # an evaluation landed >= 90 %
+    assert result.summary["target_reached"], success  # an evaluation showed >= 90 %
     assert max(success) >= 0.9 and result.summary["steps_to_target"] <= 10 * STEP, success

@@ -52,7 +52,7 @@ def test_smoke_training_on_two_devices_writes_a_loadable_policy(tmp_path):
                       "--num-minibatches", "2", "--devices", "2", "--progress-seconds", "0",
                       "--out", str(out), "--compile-cache", TEST_CACHE, env=two_host_devices())
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "training on 2 cpu device(s), 18 envs + 10 evaluation episodes" in proc.stdout, proc.stdout
+    assert "training on 2 cpu device(s), 18 envs + 10 evaluation envs" in proc.stdout, proc.stdout
     policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
     assert policy.action(np.zeros(8)).shape == (3,)
     assert np.all(np.isfinite(policy.action(np.ones((4, 8)))))
@@ -212,3 +212,17 @@ def test_bench_sweeps_devices_and_reports_the_scaling(monkeypatch, capsys):
     assert scaling["value"] == pytest.approx(1.9) and scaling["efficiency"] == pytest.approx(0.95)
     with pytest.raises(SystemExit):
         bench.parse_args(["--devices", "3"])
+
+
+def test_a_second_process_places_its_environments_by_the_global_device_index(monkeypatch):
+    """Under ``pmap`` on several hosts the axis index is already global: process 1's first
+    device is device ``local_devices`` of the run, and its environments' offset is that
+    index times the batch, nothing added for the process (which used to count it twice)."""
+    from mjx_landing import wrappers
+
+    monkeypatch.setattr(jax, "process_index", lambda: 1)  # as process 1 of 2 sees itself
+    offsets = jax.pmap(lambda _: wrappers.batch_offset(4), axis_name=wrappers.PMAP_AXIS)(np.zeros(1))
+    assert int(offsets[0]) == 0  # axis index 0 here: on two hosts it would be this device's global index
+    assert int(jax.jit(lambda: wrappers.batch_offset(4))()) == 0  # outside pmap: one device
+    tasks = wrappers.balanced_task_indices(6, 3, offset=4 * 1)  # device 1 of the run, 4 envs each
+    np.testing.assert_array_equal(tasks, [1, 2, 0, 1, 2, 0])

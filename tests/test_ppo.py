@@ -1,6 +1,7 @@
 """The PPO stages of ``mjx_landing.ppo`` on an environment without physics (toy_env): the
 evaluation rides in the training batch, counts each episode once at the step it ends,
-ends as soon as its last episode does, and a new one starts from a fresh snapshot."""
+runs each row's quota of episodes back to back, ends as soon as its last episode does, and
+a new one starts from a fresh snapshot with the same start keys."""
 
 import jax
 import numpy as np
@@ -16,12 +17,18 @@ P = PPOConfig(num_envs=4, unroll_length=2, batch_size=4, num_minibatches=1, num_
               hidden_sizes=(8,))  # one unroll of 2 policy steps per training step
 
 
-@pytest.fixture(scope="module")
-def programs():
+def make_programs(eval_episodes: int):
+    """6 evaluation rows, 2 of each of the 3 tasks, sharing ``eval_episodes`` a task."""
     wrap = lambda env: wrappers.wrap_for_training(env, LIMIT)
     return ppo.make_programs(wrap(CountdownEnv(ToyConfig(tasks=((0.3, 0.0),)))),
                              wrap(CountdownEnv(ToyConfig(tasks=EVAL_TASKS))), P,
-                             num_envs=4, num_eval_envs=6, num_eval_tasks=3, devices=1)
+                             num_envs=4, num_eval_envs=6, num_eval_tasks=3, eval_episodes=eval_episodes,
+                             devices=1)
+
+
+@pytest.fixture(scope="module")
+def programs():
+    return make_programs(eval_episodes=2)  # one episode a row
 
 
 def stepped(programs, state, n, stop=False):
@@ -56,6 +63,28 @@ def test_an_evaluation_counts_each_episode_once_and_ends_with_its_last(programs)
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(snapshot), jax.tree.leaves(fresh)))
     _, (again,) = stepped(programs, state, 1)
     assert again.evaluation_running == 2 and list(again.evaluation["episodes"]) == [2, 2, 0]
+
+
+def test_rows_run_their_quota_of_episodes_back_to_back():
+    """3 episodes a task over 2 rows: the first row of each task runs 2, the second 1."""
+    programs = make_programs(eval_episodes=3)
+    state = programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    evaluation = ppo.first(state.evaluation)
+    np.testing.assert_array_equal(evaluation.task, [0, 1, 2, 0, 1, 2])
+    np.testing.assert_array_equal(evaluation.quota, [2, 2, 2, 1, 1, 1])
+    state, reports = stepped(programs, state, 4)  # policy steps 1-2, 3-4, 5-6, 7-8
+    # task 0 ends an episode every policy step, task 1 every 2nd, task 2 every 4th
+    assert [list(r.evaluation["episodes"]) for r in reports] == [[3, 2, 0], [3, 3, 2], [3, 3, 2], [3, 3, 3]]
+    assert [list(r.evaluation_remaining) for r in reports] == [[0, 1, 3], [0, 0, 1], [0, 0, 1], [0, 0, 0]]
+    assert [int(r.evaluation_running) for r in reports] == [3, 1, 1, 0]
+    np.testing.assert_array_equal(reports[-1].evaluation["landed"], [3, 3, 3])
+    np.testing.assert_array_equal(reports[-1].evaluation["length"], [3, 6, 12])  # 3 episodes each
+
+    # The next evaluation starts its rows where the first did: the same keys, the same starts.
+    first = ppo.first(programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1)).env.obs)
+    assert not np.array_equal(ppo.first(state.env.obs)[4:], first[4:])
+    state = programs.begin_evaluation(state)
+    np.testing.assert_array_equal(ppo.first(state.env.obs)[4:], first[4:])
 
 
 def test_a_stop_request_of_any_device_reaches_every_report(programs):

@@ -50,7 +50,8 @@ def test_progress_lines_with_step_and_eta_appear_while_training(killed_run):
     assert any(re.fullmatch(r"\d+:\d\d:\d\d", p[2]) for p in between), text  # a real ETA
     assert re.search(r"compiled: .* \d+\.\d s compiling \(XLA \d+\.\d s", text), text
     assert "Failed to import" not in text  # MJX's notice that Warp is absent is not shown
-    assert re.search(r"eval of step 0: success \d+\.\d% \(worst task \d+\.\d%, unseen \d+\.\d%\)", text), text
+    assert re.search(r"eval of step 0: success \d+\.\d% \(worst task \d+\.\d%, unseen \d+\.\d% of 1\), "
+                     r"reward -?\d+\.\d\d, 9 episodes in \d+\.\d s", text), text
     # metrics.jsonl: a row per evaluation, none for the training lines; TensorBoard files
     assert [r["step"] for r in killed_run["metrics"]] == [0]
     assert "eval/episode_landed" in killed_run["metrics"][-1] and "eval/task8/landed" in killed_run["metrics"][-1]

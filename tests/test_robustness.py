@@ -31,7 +31,7 @@ from mjx_landing import physics as P
 from mjx_landing.config import train_config_from_dict
 from mjx_landing.env import LandingEnv
 from assertions import assert_one_error_line
-from nan_env import DRIVER, NaNInjectingEnv
+from nan_env import DRIVER, NaNInjectingEnv, slow_checkpoints_driver
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TINY = ["--preset", "smoke", "--episode-length", "5", "--num-envs", "4", "--batch-size", "4",
@@ -143,11 +143,11 @@ def test_another_seed_gives_other_parameters(seeded_runs):
 
 
 # --- 2. Stopping by signal, and exact resume ---------------------------------------------
-def start_training(out, *extra, resume=False):
-    """train.py's code path (nan_env.DRIVER) on TINY, in a subprocess; with ``resume``,
-    ``--resume out`` (the run's config.json gives the rest)."""
+def start_training(out, *extra, resume=False, driver=DRIVER):
+    """train.py's code path (nan_env.DRIVER, or another ``driver``) on TINY, in a
+    subprocess; with ``resume``, ``--resume out`` (the run's config.json gives the rest)."""
     flags = ["--resume", str(out)] if resume else [*TINY, "--out", str(out), "--compile-cache", cache()]
-    args = [sys.executable, "-c", DRIVER, *flags, *extra]
+    args = [sys.executable, "-c", driver, *flags, *extra]
     tests = str(pathlib.Path(__file__).resolve().parent)
     env = {**os.environ, "PYTHONUNBUFFERED": "1",
            "PYTHONPATH": os.pathsep.join(filter(None, [tests, os.environ.get("PYTHONPATH")]))}
@@ -282,6 +282,65 @@ def test_an_interrupted_and_resumed_run_equals_the_run_uninterrupted(sigterm_run
     assert runfolder.read_metrics(whole / "metrics.jsonl") and [
         r["step"] for r in runfolder.read_metrics(whole / "metrics.jsonl")
     ] == [r["step"] for r in runfolder.read_metrics(sigterm_run["out"] / "metrics.jsonl")]
+
+
+# --- Checkpoints written beside the training, not in its way -----------------------------------
+def test_training_steps_go_on_while_a_checkpoint_is_written(tmp_path):
+    """Each write slowed to 1.5 s: training steps end while it is under way."""
+    real_save, real_step = checkpoints.save, training.Run.step
+    writes, steps = [], []
+
+    def slow_save(*args):
+        began = time.time()
+        time.sleep(1.5)
+        path = real_save(*args)
+        writes.append((began, time.time()))
+        return path
+
+    def timed_step(self, *args):
+        report = real_step(self, *args)
+        steps.append(time.time())
+        return report
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(checkpoints, "save", slow_save)
+        mp.setattr(training.Run, "step", timed_step)
+        rc, out = tiny_train(tmp_path / "run", "--num-timesteps", str(LONG), "--checkpoint-every", "0.2")
+    assert rc == 0 and len(writes) >= 2
+    during = [sum(began < t < ended for t in steps) for began, ended in writes[:-1]]  # the last: the final one
+    assert max(during) >= 3, (during, len(steps))
+    assert checkpoints.listed(out)[-1][0] == LONG
+    step, learner = newest_learner(out)
+    assert step == LONG and leaves_finite(learner)
+
+
+def test_sigterm_during_a_checkpoint_write_leaves_the_newest_readable(tmp_path):
+    """SIGTERM while a (slowed) write is in flight: the run waits for it, writes its last
+    checkpoint, exits 143, and the newest checkpoint reads back whole."""
+    out = tmp_path / "run"
+    proc = start_training(out, "--num-timesteps", str(LONG), "--checkpoint-every", "0.000001",
+                          driver=slow_checkpoints_driver(2.0))
+    try:
+        for line in proc.stdout:
+            if line.startswith("writing checkpoint"):
+                in_flight = int(line.split()[-1])
+                proc.send_signal(signal.SIGTERM)
+                break
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    stopped = stopped_step(err)
+    steps = [step for step, _ in checkpoints.listed(out)]
+    assert in_flight in steps and steps[-1] == stopped >= in_flight  # the write in flight ended too
+    cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
+        s = training.setup(dataclasses.replace(cfg, resume=None))
+    _, meta, path = checkpoints.load_latest(out, training.template(s), pytest.fail)
+    assert meta["step"] == stopped and path.name == f"{stopped:012d}.npz"
+    no_stray_files(out)
 
 
 # --- 3. The lock, damaged checkpoints, a folder that stops taking writes ---------------------

@@ -15,6 +15,7 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
 from mjx_landing import compat, evaluation, export, inference, ppo
+from mjx_landing import env as landing_env
 from mjx_landing.config import PRESETS
 
 # One xdist worker runs every module that reads the suite's smoke training run.
@@ -166,12 +167,60 @@ def test_a_target_of_zero_stops_after_the_first_evaluation(tmp_path):
 
 
 def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):
-    rc, out, rows, summary = short_run(tmp_path, "never", "--target-success", "1.0")
+    rc, out, rows, summary = short_run(tmp_path, "never", "--target-success", "0.5", "--eval-episodes", "8")
     assert rc == 0
     assert summary["target_reached"] is False and summary["time_to_target_s"] is None
     assert summary["steps_to_target"] is None and summary["steps"] == 540
     assert [r["step"] for r in rows] == [0, 180, 360]  # one evaluation a training step
-    assert all(r["eval/episodes"] == 9 and r["eval/avg_episode_length"] == 1.0 for r in rows)
+    # 2 rows a task, 4 one-step episodes each: all 72 of the training tasks' end in the step
+    assert all(r["eval/episodes"] == 72 and r["eval/avg_episode_length"] == 1.0 for r in rows)
+    assert all(r["eval/tasks_passed"] == 0 and r["eval/landings_needed"] == 7 for r in rows)
+
+
+# --- The stop rule's "every training task", and verdicts that do not wait ------------------
+# ScriptedOutcomeEnv: a task of 0.1 m/s lands every episode at its first policy step, one of
+# 0.2 m/s (like the unseen task) runs to the smoke preset's 20-step time limit. With 8
+# evaluation episodes a task (2 rows of 4) and a target of 0.5, a task needs 7 landings.
+SCRIPTED = ["--preset", "smoke", "--progress-seconds", "0", "--eval-episodes", "8",
+            "--target-success", "0.5", "--num-timesteps", "900"]
+
+
+def scripted_run(tmp_path, name, *tasks):
+    from scripted_env import ScriptedOutcomeEnv
+    from smoke_runs import CACHE
+
+    out = tmp_path / name
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(landing_env, "LandingEnv", ScriptedOutcomeEnv)
+        rc = cli_main([*SCRIPTED, "--tasks", *map(str, tasks), "--out", str(out), "--compile-cache", CACHE])
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    return rc, rows, json.loads((out / "summary.json").read_text())
+
+
+def test_a_run_whose_other_task_never_lands_does_not_stop(tmp_path):
+    """Task 0 passes within 4 policy steps; task 1 fails at its time limit (step 20, the
+    second training step): the evaluation ends there, and the run goes on to its end."""
+    rc, rows, summary = scripted_run(tmp_path, "half", 0.1, 0.0, 0.2, 0.0)
+    assert rc == 0
+    assert summary["target_reached"] is False and summary["steps"] == 900
+    first = rows[0]
+    assert first["eval/task0/verdict"] == 1 and first["eval/task1/verdict"] == -1
+    assert first["eval/task0/landed"] == 1.0 and first["eval/task1/landed"] == 0.0
+    assert first["eval/seen_at_step"] == 360 and first["eval/tasks_passed"] == 1
+    assert [(r["step"], r["eval/seen_at_step"]) for r in rows] == [(0, 360), (360, 720)]  # and one in flight
+
+
+def test_an_evaluation_ends_when_its_verdicts_are_certain_not_when_the_unseen_task_ends(tmp_path):
+    """Both training tasks pass within the first training step (10 policy steps) while
+    the unseen task's episodes run to step 20: the evaluation, and the run, end at once."""
+
+    rc, rows, summary = scripted_run(tmp_path, "both", 0.1, 0.0, 0.12, 0.0)
+    assert rc == 0
+    assert summary["target_reached"] is True and summary["steps_to_target"] == 0
+    assert summary["steps"] == 180 and summary["landings_needed"] == 7
+    (row,) = rows
+    assert row["eval/seen_at_step"] == 180 and row["eval/tasks_passed"] == 2
+    assert row["eval/unseen/episodes"] == 0  # still running, not waited on
 
 
 def test_every_activation_has_its_jax_and_numpy_function():
@@ -182,3 +231,43 @@ def test_every_activation_has_its_jax_and_numpy_function():
     for name in ACTIVATIONS:
         np.testing.assert_allclose(inference._ACTIVATIONS[name](x), np.asarray(ppo.ACTIVATIONS[name](x)),
                                    rtol=1e-6, atol=1e-6, err_msg=name)
+
+
+# --- What the evaluation judges, and what it and a checkpoint cost --------------------------
+def evaluation_domains(preset: str, rows: int = 60):
+    """The randomisation the evaluation episodes of ``preset`` start with (rows episodes)."""
+    from mjx_landing import training
+
+    _, _, judge = training.environments(PRESETS[preset])
+    states = jax.jit(judge.reset)(jax.random.split(jax.random.PRNGKey(0), rows))
+    return jax.tree.map(np.asarray, states.info["domain"])
+
+
+def test_the_robust_preset_judges_under_its_training_conditions_the_default_under_nominal():
+    import math
+
+    robust, default = evaluation_domains("robust"), evaluation_domains("default")
+    paper = np.array([3.0, math.pi / 8, math.pi / 2])
+    np.testing.assert_allclose(default.start_pose, np.tile(paper, (60, 1)), rtol=1e-6)
+    assert np.all(default.action_delay == 0) and np.all(default.mass_scale == 1.0)
+    assert np.abs(robust.start_pose - paper).max(axis=0).min() > 0.1  # radius, elevation, azimuth all drawn
+    assert robust.start_pose[:, 0].min() >= 1.5 and robust.start_pose[:, 0].max() <= 5.0
+    assert np.any(robust.action_delay > 0) and robust.action_delay.max() <= 2
+    assert robust.mass_scale.std() > 0 and np.any(robust.change_step < 2**31 - 1)
+    assert PRESETS["robust"].eval_conditions == "training" and PRESETS["default"].eval_conditions == "nominal"
+
+
+def test_at_the_default_size_evaluation_rows_and_a_checkpoint_are_small():
+    """From the loop state's shapes at the default preset (8 192 envs): the evaluation's
+    rows are <= 3 % of the stepped batch and one checkpoint holds <= 20 MB."""
+    from mjx_landing import checkpoints, training
+
+    s = training.setup(PRESETS["default"])
+    template = training.template(s)
+    stepped = template.env.obs.shape[1]  # (devices, N + E, 8)
+    assert stepped == s.cfg.ppo.num_envs + s.num_eval_envs
+    assert s.num_eval_envs / stepped <= 0.03, (s.num_eval_envs, stepped)
+    assert s.num_eval_envs * PRESETS["default"].eval_episodes_per_row >= 10 * PRESETS["default"].eval_episodes
+    size = checkpoints.nbytes(checkpoints.stored(template))
+    assert size <= 20e6, size
+    assert checkpoints.nbytes(template) > 10 * size  # the whole state: the MJX outputs dropped

@@ -1,0 +1,73 @@
+"""The stop rule (``mjx_landing.stop_rule``) against simulated evaluations: binomial landing
+counts, episodes ending a few at a time, verdicts taken as soon as they are certain.
+
+The figures asserted here are the ones the README states ("The stop rule")."""
+
+import numpy as np
+import pytest
+
+from mjx_landing import stop_rule
+from mjx_landing.config import PRESETS
+
+TARGET = PRESETS["default"].target_success  # 0.95
+EPISODES = PRESETS["default"].eval_episodes  # 96 a task
+TASKS = 9
+RUNS = 2000
+
+
+def simulate(success, rng, episodes=EPISODES, target=TARGET, ending=8):
+    """One evaluation: task i's episodes land with probability ``success[i]`` and end
+    ``ending`` at a time in each task; returns (target reached, episodes ended per task
+    when the outcome was certain)."""
+    needed = stop_rule.landings_needed(target, episodes)
+    outcomes = rng.random((len(success), episodes)) < np.asarray(success)[:, None]  # (T, N)
+    for ended in range(0, episodes + 1, ending):
+        landed = outcomes[:, :ended].sum(1)
+        verdicts = stop_rule.verdicts(landed, np.full(len(success), episodes - ended), needed)
+        if stop_rule.decided(verdicts):
+            return bool(np.all(verdicts == stop_rule.PASS)), ended
+    raise AssertionError("the outcome is certain once every episode has ended")
+
+
+def test_a_task_three_points_under_the_target_passes_at_most_one_evaluation_in_twenty():
+    rng = np.random.default_rng(0)
+    success = [0.92] + [1.0] * (TASKS - 1)
+    passed = [simulate(success, rng)[0] for _ in range(RUNS)]
+    assert np.mean(passed) <= stop_rule.FALSE_PASS, np.mean(passed)
+    assert np.mean(passed) == pytest.approx(stop_rule.false_pass_rate(TARGET, EPISODES, 0.92), abs=0.015)
+
+
+def test_a_policy_at_99_percent_is_declared_within_three_evaluations():
+    rng = np.random.default_rng(1)
+    within = []
+    for _ in range(RUNS):
+        evaluations = [simulate([0.99] * TASKS, rng)[0] for _ in range(3)]
+        within.append(any(evaluations))
+    assert np.mean(within) >= 0.95, np.mean(within)
+
+
+def test_a_failing_task_ends_the_evaluation_long_before_its_last_episode():
+    rng = np.random.default_rng(2)
+    ended = [simulate([0.5] + [1.0] * (TASKS - 1), rng)[1] for _ in range(200)]
+    # 4 failures of task 0 settle it, whatever the other tasks: about 8 of its 96 episodes
+    assert np.median(ended) <= 16 and max(ended) < EPISODES
+
+
+def test_the_thresholds_the_readme_states():
+    assert stop_rule.landings_needed(0.95, 96) == 93  # 3 failures allowed
+    assert stop_rule.landings_needed(0.95, 128) == 124
+    assert stop_rule.false_pass_rate(0.95, 96, 0.92) == pytest.approx(0.046, abs=5e-4)
+    assert stop_rule.false_pass_rate(0.95, 128, 0.92) == pytest.approx(0.021, abs=5e-4)
+    # the plain "landed >= 95 %" on 64 episodes passed a 92 % task a quarter of the time
+    assert stop_rule.landings_needed(0.95, 64) == 63
+    assert stop_rule.landings_needed(0.9, 64) == 61
+    assert stop_rule.landings_needed(0.0, 1) == 0  # a target of 0: the first evaluation passes
+    assert stop_rule.landings_needed(1.0, 96) is None and stop_rule.fewest_episodes(1.0) == 99
+
+
+def test_verdicts_pass_fail_and_wait():
+    needed = 93
+    landed = np.array([93, 92, 89, 90])
+    remaining = np.array([3, 1, 3, 3])  # task 2: 89 + 3 < 93, out of reach
+    np.testing.assert_array_equal(stop_rule.verdicts(landed, remaining, needed),
+                                  [stop_rule.PASS, stop_rule.OPEN, stop_rule.FAIL, stop_rule.OPEN])
