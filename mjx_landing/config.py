@@ -244,8 +244,12 @@ class EvalConfig:
     observations, drawn anew every policy step; the task command stays exact.
     (EnvConfig.obs_noise_pos and obs_noise_vel (SIGMA, SIGMA).)"""
     video: str | None = None
-    """Render the first episode of each task into this MP4 (camera 'follow', tracking the
-    UGV). MUJOCO_GL picks the OpenGL backend; unset: egl on a GPU machine, osmesa on a CPU."""
+    """Render the first episode of each task into this MP4, a frame per control interval
+    (the states the physics ran through), the camera keeping drone and deck in view.
+    MUJOCO_GL picks the OpenGL backend; unset: egl on a GPU machine, osmesa on a CPU."""
+    video_fps: int = 50
+    """Video frames per second, played in real time: the control rate (1 / control_dt, 50
+    Hz) or a divisor of it (25, 10, 5, ...: every 2nd, 5th, 10th control interval)."""
     video_width: int = 640
     """Video frame width, pixels (even)."""
     video_height: int = 480

@@ -170,6 +170,16 @@ class LandingEnv(base.Env):
         return dataclasses.replace(self.physics, model=model)
 
     def step(self, state: base.State, action: jax.Array) -> base.State:
+        return self._step(state, action, film=False)[0]
+
+    def step_filmed(self, state: base.State, action: jax.Array) -> tuple[base.State, jax.Array]:
+        """``step``, and ``qpos`` after each of its control intervals (control_steps, nq): the
+        states a video at the control rate shows (a rolled-back step repeats the one before)."""
+        return self._step(state, action, film=True)
+
+    def _step(self, state: base.State, action: jax.Array, film: bool) -> tuple[base.State, jax.Array | None]:
+        """One policy step; with ``film`` also the qpos after each control interval, else None
+        (then the traced program is ``step``'s alone)."""
         cfg = self.config
         info = dict(state.info)
         domain = info["domain"]
@@ -190,15 +200,17 @@ class LandingEnv(base.Env):
             inner, outer, chassis, floor = touched
             contact_steps = jnp.where(inner, contact_steps + 1, 0)
             collided = floor | chassis | (outer & ~inner)
-            return (data, ctrl, contact_steps), (collided, contact_steps)
+            return (data, ctrl, contact_steps), (collided, contact_steps, data.qpos if film else None)
 
         carry = (state.pipeline_state, state.info["controller"], state.info["inner_contact_steps"])
-        (data, ctrl, contact_steps), (collided, contact_hist) = jax.lax.scan(
+        (data, ctrl, contact_steps), (collided, contact_hist, frames) = jax.lax.scan(
             control, carry, None, length=cfg.control_steps
         )
         finite = P.is_finite(data)
         true_obs = self._observation(data, task)
         finite &= jnp.all(jnp.isfinite(true_obs))
+        if film:  # (control_steps, nq)
+            frames = jnp.where(finite, frames, state.pipeline_state.qpos)
         # Roll a broken step back: physics, observation and controller integrators keep the
         # last finite values (the episode ends below), so no NaN reaches PPO or the metrics.
         # (With observation noise the kept "true" observation is the last noisy one; every
@@ -247,7 +259,7 @@ class LandingEnv(base.Env):
         return state.replace(
             pipeline_state=data, obs=obs, reward=reward, done=f32(terminated),
             metrics=metrics, info=info,
-        )
+        ), frames
 
     # --- Observation ------------------------------------------------------------------------
     def _observation(self, data: mjx.Data, task: jax.Array) -> jax.Array:

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from mjx_landing import constants as C
+from mjx_landing import video
 from mjx_landing.config import EnvConfig, EvalConfig
 from mjx_landing.validation import check_ranges
 
@@ -98,6 +99,14 @@ def check_flags(cfg: EvalConfig) -> None:
         raise EvalInputError("--grid and --tasks exclude each other")
     if cfg.conditions is not None and cfg.suite is None:
         raise EvalInputError("--conditions selects conditions of a --suite: give --suite too")
+
+
+def check_video_rate(cfg: EvalConfig, env_cfg: EnvConfig) -> None:
+    """EvalInputError unless ``--video-fps`` divides the control rate of the policy's
+    environment (``1 / control_dt``): every frame is a state the physics ran through."""
+    if cfg.video and video.frame_stride(env_cfg.control_dt, cfg.video_fps) is None:
+        raise EvalInputError(f"--video-fps {cfg.video_fps} must divide the control rate "
+                             f"{1 / env_cfg.control_dt:g} Hz: one of {', '.join(map(str, video.rates(env_cfg.control_dt)))}")
 
 
 def flag_overrides(cfg: EvalConfig, env_cfg: EnvConfig) -> dict:

@@ -27,7 +27,8 @@ from mjx_landing import constants as C
 from mjx_landing import physics as P
 from mjx_landing import cache, compat, figures, files, inference, ppo, randomize, video
 from mjx_landing.config import EnvConfig, EvalConfig, env_kwargs_from_json
-from mjx_landing.eval_inputs import parse_tasks, parse_grid, DEFAULT_EPISODES, check_flags, flag_overrides, configured
+from mjx_landing.eval_inputs import (parse_tasks, parse_grid, DEFAULT_EPISODES, check_flags, check_video_rate,
+                                     flag_overrides, configured)
 from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
 
 
@@ -56,16 +57,17 @@ def env_config_of(policy: inference.NumpyPolicy) -> EnvConfig:
     return EnvConfig(**env_kwargs_from_json({k: v for k, v in stored.items() if k in fields}))
 
 
-def rollout(env: LandingEnv, act, tasks, keys, domains=None, record_qpos: bool = False):
+def rollout(env: LandingEnv, act, tasks, keys, domains=None, film: bool = False):
     """Runs one episode per (task, key) to its end; returns (drone0, records, qpos0).
 
     tasks (B, 2), keys (B, key); ``domains``: a batched ``randomize.Domain`` (B, ...) to
     run the episodes with, or None: each drawn by ``env.reset_with_task`` from the key.
     Records have a leading time axis (T, B, ...): ``policy_action`` is what the policy
     computed from its (possibly noisy) observation, ``action`` what was applied (the
-    delay line's output), ``command`` the UGV's command; ``qpos`` (the full state after
-    each step) only with ``record_qpos``. drone0 (B, 3) and qpos0 (B, nq) are the start
-    states.
+    delay line's output), ``command`` the UGV's command; only with ``film``, ``frames``
+    (T, B, control_steps, nq): the full state after every control interval of each policy
+    step (``env.step_filmed``), what a video shows. drone0 (B, 3) and qpos0 (B, nq) are
+    the start states.
     """
     def one(task, key, domain):
         state = env.reset_with_task(key, task, domain)
@@ -73,7 +75,7 @@ def rollout(env: LandingEnv, act, tasks, keys, domains=None, record_qpos: bool =
         def step(carry, _):
             state, done = carry
             computed = act(state.obs)
-            nxt = env.step(state, computed)
+            nxt, frames = env.step_filmed(state, computed) if film else (env.step(state, computed), None)
             action = computed
             if "action_buffer" in nxt.info:
                 action = randomize.delayed(nxt.info["action_buffer"], nxt.info["domain"].action_delay)
@@ -95,8 +97,8 @@ def rollout(env: LandingEnv, act, tasks, keys, domains=None, record_qpos: bool =
                 "action": action,
                 "command": nxt.info["task"],
             }
-            if record_qpos:
-                record["qpos"] = data.qpos
+            if film:
+                record["frames"] = frames
             return (nxt, done | (nxt.done > 0)), record
 
         drone0, *_ = P.drone_pose(env.physics, state.pipeline_state)
@@ -120,7 +122,7 @@ def draw_domains(env: LandingEnv, tasks, keys, config: EnvConfig | None = None):
     return jax.vmap(lambda k, t: env.draw_domain(k, t, config))(keys, tasks)
 
 
-def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, record_qpos: bool = False,
+def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, film: bool = False,
                     chunk: int | None = None, on_chunk=None):
     """The jitted ``rollout`` of ``policy`` in ``env``: (tasks, keys, domains=None) ->
     (drone0, records, qpos0), at full float32 matmul precision (as the numpy policy).
@@ -132,7 +134,7 @@ def make_rollout_fn(env: LandingEnv, policy: inference.NumpyPolicy, record_qpos:
     program serves all) and join the results; None: the whole batch at once.
     ``on_chunk(done, total)``: called once each chunk has finished (episodes so far, all).
     """
-    run = jax.jit(lambda t, k, d: rollout(env, jax_policy(policy), t, k, d, record_qpos=record_qpos))
+    run = jax.jit(lambda t, k, d: rollout(env, jax_policy(policy), t, k, d, film=film))
 
     def whole(*inputs):
         with jax.default_matmul_precision("highest"):
@@ -243,21 +245,38 @@ def nominal_env_config(cfg: EvalConfig, policy: inference.NumpyPolicy) -> EnvCon
     return env_cfg
 
 
-def run_episodes(cfg: EvalConfig, env: LandingEnv, policy, tasks, stream):
-    """Every task's ``cfg.episodes`` episodes in one batch (in chunks on jax 0.10's CPU):
-    (start positions, records as numpy arrays, start qpos)."""
+def episode_inputs(cfg: EvalConfig, env: LandingEnv, tasks):
+    """(tasks (B, 2), keys (B, key), domains (B, ...)) of every task's ``cfg.episodes``
+    episodes, task i's in rows i * episodes to (i + 1) * episodes - 1; the domains drawn once
+    (``draw_domains``), so a replay of some rows (``run_filmed``) starts them alike."""
     task_arr = jnp.repeat(jnp.asarray(tasks, dtype=jnp.float32), cfg.episodes, axis=0)  # (B, 2)
-    n = task_arr.shape[0]
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), n)
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), task_arr.shape[0])
+    return task_arr, keys, draw_domains(env, task_arr, keys)
+
+
+def run_episodes(cfg: EvalConfig, env: LandingEnv, policy, inputs, stream):
+    """The episodes of ``inputs`` (``episode_inputs``) in one batch (in chunks on jax 0.10's
+    CPU): (start positions, records as numpy arrays, start qpos)."""
     print(f"evaluating {policy.metadata.get('env_steps', '?')}-step policy {cfg.policy} on "
-          f"{len(tasks)} tasks x {cfg.episodes} episodes, action delay {cfg.action_delay} steps, "
-          f"observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
-    return run_rollout(env, policy, task_arr, keys, compile_cache=cfg.compile_cache, stream=stream,
-                       record_qpos=bool(cfg.video))
+          f"{inputs[0].shape[0] // cfg.episodes} tasks x {cfg.episodes} episodes, action delay "
+          f"{cfg.action_delay} steps, observation noise {cfg.obs_noise} (compiling...)", file=stream, flush=True)
+    return run_rollout(env, policy, *inputs, compile_cache=cfg.compile_cache, stream=stream)
+
+
+def run_filmed(cfg: EvalConfig, env: LandingEnv, policy, inputs, stream):
+    """The first episode of each task of ``inputs`` again -- the same task, key and domain --
+    with the state after every control interval recorded (``rollout``'s ``frames``): what
+    ``video.write`` renders. Only these episodes pay for the frames. (records, qpos0)."""
+    filmed = jax.tree.map(lambda x: x[::cfg.episodes], inputs)
+    print(f"filming the first episode of each of {filmed[0].shape[0]} task(s) at the control rate "
+          "(compiling...)", file=stream, flush=True)
+    _, records, qpos0 = run_rollout(env, policy, *filmed, compile_cache=cfg.compile_cache, stream=stream,
+                                    film=True)
+    return records, qpos0
 
 
 def run_rollout(env: LandingEnv, policy, tasks, keys, domains=None, *, compile_cache: str, stream,
-                record_qpos: bool = False):
+                film: bool = False):
     """``make_rollout_fn``'s rollout of these episodes (B,), in chunks with a progress line
     each where jax 0.10's CPU needs them: (drone0, records, qpos0) as numpy arrays."""
     chunk = compat.cpu_lapack_chunk(tasks.shape[0], jax.default_backend())
@@ -265,7 +284,7 @@ def run_rollout(env: LandingEnv, policy, tasks, keys, domains=None, *, compile_c
         print(f"jax {jax.__version__} on a CPU: running the episodes {chunk} at a time (larger "
               "batches can deadlock its LAPACK; see the README's troubleshooting)", file=stream, flush=True)
     cache.enable(compile_cache)
-    run = make_rollout_fn(env, policy, record_qpos=record_qpos, chunk=chunk,
+    run = make_rollout_fn(env, policy, film=film, chunk=chunk,
                           on_chunk=ChunkProgress(stream, chunk) if chunk else None)
     return jax.tree.map(np.asarray, run(tasks, keys, domains))
 
@@ -306,8 +325,10 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
         tasks = parse_tasks(cfg.tasks)
     policy = inference.load_policy(cfg.policy, expected_observation_size=len(OBSERVATION_NAMES))
     env_cfg = nominal_env_config(cfg, policy)
+    check_video_rate(cfg, env_cfg)
     env = LandingEnv(configured(env_cfg, flag_overrides(cfg, env_cfg)))
-    drone0, records, qpos0 = run_episodes(cfg, env, policy, tasks, stream)
+    inputs = episode_inputs(cfg, env, tasks)
+    drone0, records, _ = run_episodes(cfg, env, policy, inputs, stream)
     rows = summarise(tasks, records, cfg.episodes)
     print(format_table(rows), file=stream, flush=True)
     c = env.config
@@ -328,5 +349,5 @@ def evaluate(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
         for p in figures.plot_trajectories(pathlib.Path(cfg.plots), tasks, drone0, records, cfg.episodes, env.dt):
             print(f"wrote {p}", file=stream)
     if cfg.video:
-        video.write(cfg, env, tasks, records, qpos0, stream)
+        video.write(cfg, env, tasks, run_filmed(cfg, env, policy, inputs, stream), records, stream)
     return rows

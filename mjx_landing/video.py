@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from mjx_landing.constants import TERMINATIONS  # names only: MuJoCo must not load before MUJOCO_GL is set
+from mjx_landing import constants as C  # names only: MuJoCo must not load before MUJOCO_GL is set
 
 HOLD_S = 1.0
 """Seconds the last frame of each episode is held, with its outcome written on it."""
@@ -42,15 +42,36 @@ def choose_gl_backend(environ=os.environ) -> str:
     return backend
 
 
-def hold_frames(dt: float) -> int:
-    """Frames the last frame is repeated: HOLD_S at one frame per policy step ``dt``."""
-    return max(1, round(HOLD_S / dt))
+def frame_stride(control_dt: float, fps: float) -> int | None:
+    """Control intervals per video frame at ``fps`` (1: every interval), or None where ``fps``
+    does not divide the control rate ``1 / control_dt``."""
+    intervals = 1.0 / (control_dt * fps) if fps > 0 else 0.0
+    stride = round(intervals)
+    return stride if stride >= 1 and abs(stride - intervals) < 1e-6 else None
+
+
+def rates(control_dt: float) -> list[int]:
+    """The frame rates ``frame_stride`` accepts, highest first: the divisors of the control rate."""
+    rate = 1.0 / control_dt
+    return [fps for fps in range(round(rate), 0, -1) if frame_stride(control_dt, fps)]
+
+
+def hold_frames(fps: float) -> int:
+    """Frames the last frame of an episode is repeated: HOLD_S at ``fps``."""
+    return max(1, round(HOLD_S * fps))
+
+
+def frame_indices(states: int, stride: int) -> np.ndarray:
+    """Which of an episode's ``states`` (start + one per control interval) become frames: every
+    ``stride``-th from the start, and the last one always (its outcome is written on it)."""
+    idx = np.arange(0, states, stride)
+    return idx if idx[-1] == states - 1 else np.append(idx, states - 1)
 
 
 def outcome(records: dict, b: int) -> str:
     """How episode ``b`` of the rollout records ended, in words."""
     words = {"out_of_bounds": "out of bounds", "nonfinite": "physics diverged"}
-    for key in TERMINATIONS:
+    for key in C.TERMINATIONS:
         if records[key][:, b].sum() > 0:
             return words.get(key, key)
     return "timed out"
@@ -65,14 +86,51 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
-def _project(model, data, cam: int, point, width: int, height: int):
-    """Pixel (x, y) of world ``point`` in camera ``cam`` and its distance; None behind it."""
-    rel = np.asarray(data.cam_xmat[cam]).reshape(3, 3).T @ (np.asarray(point) - data.cam_xpos[cam])
-    if rel[2] >= -1e-6:  # MuJoCo cameras look along their -z axis
+class FollowCamera:
+    """A free camera that keeps the drone and the landing deck in view: it looks along the
+    scene's ``follow`` camera (models/husky.xml) at the point midway between them, from as
+    far as fits both (never nearer than ``NEAREST_M``), so the touchdown fills the frame.
+    Its pose is a smooth function of the state: frame to frame it moves as little as they."""
+
+    NEAREST_M = 2.0  # closest distance to the midpoint, m: the whole deck in view
+    MARGIN = 1.7  # the two points' separation spans at most 1 / MARGIN of the frame's height
+
+    def __init__(self, mj_model):
+        import mujoco
+
+        cam = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_CAMERA, C.TRACKING_CAMERA)
+        if cam < 0:
+            raise ValueError(f"the scene has no camera {C.TRACKING_CAMERA!r}")
+        data = mujoco.MjData(mj_model)
+        mujoco.mj_forward(mj_model, data)
+        forward = -data.cam_xmat[cam].reshape(3, 3)[:, 2]  # MuJoCo cameras look along their -z
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self.camera.azimuth = math.degrees(math.atan2(forward[1], forward[0]))
+        self.camera.elevation = math.degrees(math.asin(forward[2]))
+        self._tan_half_fov = math.tan(math.radians(mj_model.vis.global_.fovy) / 2)
+        self._site = mj_model.site(C.LANDING_SITE).id
+
+    def aim(self, data, drone) -> None:
+        """Points the camera at the drone (3,) and the landing deck of ``data`` (forwarded)."""
+        deck = data.site_xpos[self._site]
+        self.camera.lookat[:] = (np.asarray(drone) + deck) / 2
+        half = 0.5 * float(np.linalg.norm(np.asarray(drone) - deck))
+        self.camera.distance = max(self.NEAREST_M, self.MARGIN * half / self._tan_half_fov)
+
+
+def _project(scene, point, width: int, height: int):
+    """Pixel (x, y) of world ``point`` in the scene's camera and its depth and focal length
+    (pixels); None behind it."""
+    gl = scene.camera[0]
+    forward, up = np.asarray(gl.forward), np.asarray(gl.up)
+    rel = np.asarray(point) - np.asarray(gl.pos)
+    depth = float(rel @ forward)
+    if depth <= 1e-6:
         return None
-    focal = 0.5 * height / math.tan(math.radians(model.cam_fovy[cam]) / 2)
-    depth = -rel[2]
-    return width / 2 + focal * rel[0] / depth, height / 2 - focal * rel[1] / depth, depth, focal
+    focal = height * gl.frustum_near / (gl.frustum_top - gl.frustum_bottom)
+    right = np.cross(forward, up)
+    return width / 2 + focal * float(rel @ right) / depth, height / 2 - focal * float(rel @ up) / depth, depth, focal
 
 
 def _annotate(frame: np.ndarray, lines: list[str], ring=None) -> np.ndarray:
@@ -94,59 +152,71 @@ def _annotate(frame: np.ndarray, lines: list[str], ring=None) -> np.ndarray:
     return np.asarray(image)
 
 
-def _write_episode(writer, renderer, mj_model, data, cam, drone_qpos, ep, dt, hold, width, height) -> int:
+def _write_episode(writer, renderer, mj_model, data, camera, drone_qpos, ep, timing, hold) -> int:
+    """Appends episode ``ep``'s frames to ``writer``, its last one ``hold`` more times; returns
+    how many."""
     import mujoco
 
-    qpos = np.asarray(ep["qpos"])
-    steps = qpos.shape[0] - 1
-    for t in range(steps + 1 + hold):
-        i = min(t, steps)
-        data.qpos[:] = qpos[i]
+    control_dt, control_steps, stride = timing
+    states = np.asarray(ep["states"])  # (1 + policy steps * control_steps, nq)
+    steps = (states.shape[0] - 1) // control_steps
+    indices = frame_indices(states.shape[0], stride)
+    height, width = renderer.height, renderer.width
+    for i in indices:
+        data.qpos[:] = states[i]
         mujoco.mj_forward(mj_model, data)
-        renderer.update_scene(data, camera=cam)
+        drone = states[i][drone_qpos:drone_qpos + 3]
+        camera.aim(data, drone)
+        renderer.update_scene(data, camera=camera.camera)
         pixels = renderer.render()
-        seen = _project(mj_model, data, cam, qpos[i][drone_qpos:drone_qpos + 3], width, height)
+        seen = _project(renderer.scene, drone, width, height)
         ring = None
         if seen is not None:
             x, y, depth, focal = seen
-            ring = (x, y, max(8.0, focal * 0.15 / depth))
-        status = f"t = {i * dt:4.1f} s (step {i}/{steps})"
-        if t >= steps:
+            ring = (x, y, max(height / 60, focal * 0.15 / depth))
+        status = f"t = {i * control_dt:5.2f} s (step {i // control_steps}/{steps})"
+        last = i == indices[-1]
+        if last:
             status += f": {ep['outcome']}"
-        writer.append_data(_annotate(pixels, [ep["title"], status], ring))
-    return steps + 1 + hold
+        frame = _annotate(pixels, [ep["title"], status], ring)
+        for _ in range(1 + hold * last):
+            writer.append_data(frame)
+    return len(indices) + hold
 
 
-def render(path, mj_model, drone_qpos: int, episodes: list[dict], dt: float,
-           width: int = 640, height: int = 480, camera: str = "follow") -> int:
-    """Writes one MP4 of every episode in turn; returns the number of frames.
+def render(path, mj_model, drone_qpos: int, episodes: list[dict], control_dt: float, control_steps: int,
+           fps: int, width: int = 640, height: int = 480) -> int:
+    """Writes one MP4 of every episode in turn at ``fps`` (a divisor of the control rate,
+    ``frame_stride``); returns the number of frames.
 
-    Each of ``episodes`` is a dict: ``qpos`` (steps + 1, nq) from the start state on,
-    ``title`` (the first caption line) and ``outcome``. Frames are one policy step
-    (``dt``) apart, played in real time; each episode's last frame is held ``HOLD_S``.
+    Each of ``episodes`` is a dict: ``states`` (1 + steps * control_steps, nq), the qpos at
+    the start and after every control interval (``control_dt`` apart), ``title`` (the first
+    caption line) and ``outcome``. Played in real time; each episode's last frame is held
+    ``HOLD_S``. The camera is ``FollowCamera``; the drone is ringed.
     """
     import imageio
     import mujoco
 
+    stride = frame_stride(control_dt, fps)
+    if stride is None:
+        raise ValueError(f"{fps} frames/s does not divide the control rate {1 / control_dt:g} Hz")
     mj_model.vis.global_.offwidth = max(int(mj_model.vis.global_.offwidth), width)
     mj_model.vis.global_.offheight = max(int(mj_model.vis.global_.offheight), height)
-    cam = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-    if cam < 0:
-        raise ValueError(f"the scene has no camera {camera!r}")
+    camera = FollowCamera(mj_model)
     data = mujoco.MjData(mj_model)
     renderer = mujoco.Renderer(mj_model, height, width)
-    hold = hold_frames(dt)
+    hold = hold_frames(fps)
     frames = 0
     try:
         with warnings.catch_warnings():
             # imageio-ffmpeg starts ffmpeg with fork+exec, which JAX warns about; harmless here
             warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
-            writer = imageio.get_writer(str(path), fps=1.0 / dt, codec="libx264", quality=7,
+            writer = imageio.get_writer(str(path), fps=fps, codec="libx264", quality=7,
                                         macro_block_size=2, ffmpeg_log_level="error")
             try:
                 for ep in episodes:
-                    frames += _write_episode(writer, renderer, mj_model, data, cam, drone_qpos, ep,
-                                             dt, hold, width, height)
+                    frames += _write_episode(writer, renderer, mj_model, data, camera, drone_qpos, ep,
+                                             (control_dt, control_steps, stride), hold)
             finally:
                 writer.close()
     finally:
@@ -154,28 +224,38 @@ def render(path, mj_model, drone_qpos: int, episodes: list[dict], dt: float,
     return frames
 
 
-def write(cfg, env, tasks, records, qpos0, stream) -> int:
-    """Renders the first episode of each task of an evaluation (``cfg`` an EvalConfig, ``env``
-    its LandingEnv, ``records``/``qpos0`` its rollout's) into ``cfg.video``."""
+def write(cfg, env, tasks, filmed, evaluated, stream) -> int:
+    """Renders ``filmed`` into ``cfg.video`` (``cfg`` an EvalConfig, ``env`` its LandingEnv):
+    (records, qpos0) of a filmed rollout (``rollout``'s ``frames``) of the first episode of
+    each of ``tasks``; ``evaluated``: the records of the whole evaluation, whose episode
+    ``i * cfg.episodes`` the filmed episode ``i`` replays. Returns the number of frames."""
     from mjx_landing import models  # brings MuJoCo: only once MUJOCO_GL is settled
 
-    episodes = []
+    records, qpos0 = filmed
+    episodes, differ = [], []
     for i, (v, w) in enumerate(tasks):
-        b = i * cfg.episodes
-        steps = int(records["active"][:, b].sum())
+        steps = int(records["active"][:, i].sum())
         extra = []
         if cfg.action_delay:
             extra.append(f"delay {cfg.action_delay}")
         if cfg.obs_noise:
             extra.append(f"noise {cfg.obs_noise:g}")
         title = f"task v={v:.2f} m/s, w={w:+.2f} rad/s" + (f" ({', '.join(extra)})" if extra else "")
-        episodes.append({"qpos": np.concatenate([qpos0[b][None], records["qpos"][:steps, b]]),
-                         "title": title, "outcome": outcome(records, b)})
+        frames = records["frames"][:steps, i]  # (steps, control_steps, nq)
+        states = np.concatenate([qpos0[i][None], frames.reshape(-1, frames.shape[-1])])
+        episodes.append({"states": states, "title": title, "outcome": outcome(records, i)})
+        if outcome(evaluated, i * cfg.episodes) != episodes[-1]["outcome"]:
+            differ.append(f"({v:g}, {w:g})")
     path = pathlib.Path(cfg.video)
     path.parent.mkdir(parents=True, exist_ok=True)
-    print(f"rendering {len(episodes)} episode(s) with MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}...",
-          file=stream, flush=True)
-    frames = render(path, models.load_model(env.config.physics_dt), env.physics.ids.drone_qpos,
-                          episodes, env.dt, cfg.video_width, cfg.video_height)
-    print(f"wrote {path} ({frames} frames, {frames * env.dt:.1f} s)", file=stream)
+    print(f"rendering {len(episodes)} episode(s) at {cfg.video_fps} frames/s with "
+          f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}...", file=stream, flush=True)
+    c = env.config
+    frames = render(path, models.load_model(c.physics_dt), env.physics.ids.drone_qpos, episodes,
+                    c.control_dt, c.control_steps, cfg.video_fps, cfg.video_width, cfg.video_height)
+    print(f"wrote {path} ({frames} frames, {frames / cfg.video_fps:.1f} s at {cfg.video_fps} frames/s)",
+          file=stream)
+    if differ:
+        print(f"note: the filmed episode of task(s) {', '.join(differ)} ended otherwise than in the table "
+              "(the same start, run in a smaller batch: float rounding differs)", file=stream)
     return frames

@@ -161,6 +161,21 @@ def test_eval_json_that_cannot_be_written(policy_files, tmp_path, capsys, no_bui
     assert_one_error_line(rc, capsys.readouterr().err, "--json: cannot write to")
 
 
+@pytest.mark.parametrize("argv, fragment", [
+    (["--video-fps", "30"], "--video-fps 30 must divide the control rate 50 Hz: one of 50, 25, 10, 5, 2, 1"),
+    (["--video-fps", "0"], "--video-fps 0 must divide the control rate 50 Hz"),
+    (["--video", "{bad}/landing.mp4"], "--video: cannot write to"),
+    (["--video", "{tmp}"], "is a folder"),
+], ids=["not a divisor", "zero", "unwritable folder", "a folder"])
+def test_bad_video_flags(argv, fragment, policy_files, tmp_path, capsys, monkeypatch, no_build):
+    monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))  # cli would set it for MuJoCo
+    argv = [a.format(bad=_not_a_folder(tmp_path), tmp=tmp_path) for a in argv]
+    if "--video" not in argv:
+        argv += ["--video", str(tmp_path / "landing.mp4")]
+    rc = cli.eval_main(["--policy", str(policy_files / "good.npz"), *argv])
+    assert_one_error_line(rc, capsys.readouterr().err, fragment)
+
+
 def test_a_good_policy_file_loads(policy_files):
     assert inference.load_policy(policy_files / "good.npz", expected_observation_size=8).action(np.zeros(8)).shape == (3,)
 

@@ -4,7 +4,8 @@ the evaluation flags.
 Costly parts are shared by fixtures: the suite's smoke training subprocess (session
 fixtures ``killed_run``/``resumed_run`` of conftest.py, also read by test_training.py),
 killed (SIGKILL, as a crash or a lost machine would stop it) right after its first
-checkpoint, then resumed; one ``eval.py`` subprocess that writes the video and the grid. Everything else
+checkpoint, then resumed; one ``eval.py`` subprocess that writes the video and the grid, then
+the same evaluation in-process without --video (and its filmed replay). Everything else
 runs in-process. Subprocesses use the suite's compilation cache, so the in-process
 rollout below reuses the program the eval subprocess compiled.
 """
@@ -26,7 +27,7 @@ import pytest
 from brax.training.agents.ppo import networks as ppo_networks
 
 from mjx_landing import checkpoints, cli, eval_inputs, evaluation, inference, ppo, randomize, runfolder, training, video
-from mjx_landing.config import EvalConfig, train_config_from_dict
+from mjx_landing.config import EnvConfig, EvalConfig, train_config_from_dict
 
 from smoke_runs import (  # tests/ is on sys.path
     CACHE, ENV, EVALUATED, LAST, ROOT, STEP, TASK_JITTER, _checkpoint_steps, _metrics, _steps,
@@ -146,23 +147,34 @@ def eval_run(killed_run, tmp_path_factory):
 
 
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # imageio starts ffmpeg to read
-def test_video_has_one_frame_per_policy_step_of_each_tasks_first_episode(eval_run):
+def test_video_films_every_control_interval_of_each_tasks_first_episode(eval_run):
     import imageio
 
     rows = eval_run["json"]["tasks"]
     assert len(rows) == 4
     # 6 policy steps (1.2 s) cannot bring the drone from 3 m away to the UGV or past the
-    # boundary, so every episode runs to the time limit: start frame + 6 steps + 1 s held.
+    # boundary, so every episode runs to the time limit: the start frame, a frame per control
+    # interval (10 a policy step, 50 per second), then the last frame held 1 s.
+    control_steps, fps = EnvConfig().control_steps, EvalConfig().video_fps
     assert all(r["timed_out_pct"] == 100.0 for r in rows), rows
-    expected = 4 * (1 + EVAL_LENGTH + video.hold_frames(0.2))
+    per_episode = 1 + EVAL_LENGTH * control_steps + video.hold_frames(fps)
     reader = imageio.get_reader(eval_run["dir"] / "landing.mp4")
     try:
-        assert reader.count_frames() == expected
-        frame = reader.get_data(0)
+        assert reader.get_meta_data()["fps"] == fps
+        frames = np.stack([f for f in reader]).astype(np.int16)  # (frames, 120, 160, 3)
     finally:
         reader.close()
-    assert frame.shape == (120, 160, 3) and frame.std() > 5  # a rendered scene, not a blank
-    assert f"({expected} frames" in eval_run["stdout"]
+    assert frames.shape == (4 * per_episode, 120, 160, 3) and frames[0].std() > 5  # a scene, not a blank
+    assert f"({4 * per_episode} frames" in eval_run["stdout"] and "note:" not in eval_run["stdout"]
+    for e in range(4):  # consecutive frames 0.02 s apart differ little: motion, not jumps
+        flight = frames[e * per_episode:e * per_episode + 1 + EVAL_LENGTH * control_steps]
+        step = np.abs(np.diff(flight, axis=0)).mean(axis=(1, 2, 3))  # (frames - 1,)
+        policy_step = np.abs(flight[control_steps:] - flight[:-control_steps]).mean(axis=(1, 2, 3))
+        assert np.median(step) < 0.5 * np.median(policy_step), (np.median(step), np.median(policy_step))
+        ring = (flight[..., 0] > 170) & (flight[..., 1] < 100) & (flight[..., 2] < 100)  # the red ring
+        ys, xs = zip(*[np.nonzero(r) for r in ring])
+        centre = np.array([[x.mean(), y.mean()] for x, y in zip(xs, ys)])  # (frames, 2) pixels
+        assert np.linalg.norm(np.diff(centre, axis=0), axis=1).max() < 3.0  # a few pixels per frame
 
 
 def test_grid_writes_a_heatmap_and_its_json(eval_run):
@@ -198,7 +210,7 @@ def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
                                 action_delay=EVAL_DELAY, obs_noise=EVAL_NOISE)
     env_cfg = evaluation.nominal_env_config(cfg, policy)
     env = evaluation.LandingEnv(eval_inputs.configured(env_cfg, eval_inputs.flag_overrides(cfg, env_cfg)))
-    run = evaluation.make_rollout_fn(env, policy, record_qpos=True)
+    run = evaluation.make_rollout_fn(env, policy)
     n = 4 * EVAL_EPISODES
     tasks = jnp.tile(jnp.array([[0.2, 0.5]], jnp.float32), (n, 1))
     keys = jnp.stack([jax.random.PRNGKey(7)] * n)
@@ -215,6 +227,60 @@ def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
     assert np.abs(computed[0, 2] - computed[0, 0]).max() > 1e-4  # noise reached the policy
     assert np.abs(drone[:, 2] - drone[:, 0]).max() > 1e-4  # and the flight
     np.testing.assert_array_equal(drone[:, 3], drone[:, 0])  # the same settings: the same run
+
+
+@pytest.fixture(scope="module")
+def evaluated_in_process(eval_run):
+    """The eval subprocess's evaluation without --video, run in-process (its programs come
+    from the compilation cache), every ``run_rollout`` call recorded; then its filmed replay."""
+    calls = []
+    real = evaluation.run_rollout
+
+    def spy(env, policy, *inputs, film=False, **kwargs):
+        out = real(env, policy, *inputs, film=film, **kwargs)
+        calls.append({"env": env, "policy": policy, "inputs": inputs, "film": film, "out": out})
+        return out
+
+    cfg = EvalConfig(policy=str(eval_run["policy"]), grid=EVAL_GRID, grid_out=str(eval_run["dir"] / "again"),
+                     episodes=EVAL_EPISODES, episode_length=EVAL_LENGTH, action_delay=EVAL_DELAY,
+                     obs_noise=EVAL_NOISE, compile_cache=CACHE)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(evaluation, "run_rollout", spy)
+        evaluation.evaluate(cfg, stream=io.StringIO())
+        evaluated = list(calls)
+        c = evaluated[0]
+        filmed = evaluation.run_filmed(dataclasses.replace(cfg, video="unused.mp4"), c["env"], c["policy"],
+                                       c["inputs"], io.StringIO())
+    return {"evaluated": evaluated, "filmed": filmed}
+
+
+def test_eval_without_video_records_no_control_interval(evaluated_in_process):
+    """One rollout, unfilmed: the records of before videos at the control rate, (T, B, ...)."""
+    [call] = evaluated_in_process["evaluated"]
+    assert call["film"] is False
+    drone0, records, qpos0 = call["out"]
+    n = 4 * EVAL_EPISODES
+    assert set(records) == {"active", "drone", "ugv", "ugv_motion", "done", "landed", "collided",
+                            "out_of_bounds", "nonfinite", "time_to_land", "touchdown_offset", "reward",
+                            "policy_action", "action", "command"}
+    assert all(r.shape[:2] == (EVAL_LENGTH, n) for r in records.values())
+    assert drone0.shape == (n, 3) and qpos0.shape[0] == n
+
+
+def test_the_filmed_episodes_replay_the_evaluated_ones(evaluated_in_process):
+    """The filmed rollout runs each task's first episode again from the same start: its
+    policy steps are the table's, and its last control interval is the policy step's state."""
+    _, records, _ = evaluated_in_process["evaluated"][0]["out"]
+    env = evaluated_in_process["evaluated"][0]["env"]
+    filmed, _ = evaluated_in_process["filmed"]
+    q = env.physics.ids.drone_qpos
+    frames = filmed["frames"]  # (T, tasks, control_steps, nq)
+    assert frames.shape[:3] == (EVAL_LENGTH, 4, env.config.control_steps)
+    np.testing.assert_array_equal(frames[:, :, -1, q:q + 3], filmed["drone"])
+    # float32 rounding differs between batch sizes; another episode would differ by metres
+    np.testing.assert_allclose(filmed["drone"], records["drone"][:, ::EVAL_EPISODES], atol=1e-4)
+    moved = np.linalg.norm(np.diff(frames[..., q:q + 3], axis=2), axis=-1)  # (T, tasks, control_steps - 1)
+    assert 0 < moved.max() < 0.05  # m per 0.02 s: the physics between policy steps
 
 
 def test_chunked_rollout_equals_the_whole_batch(eval_run):
