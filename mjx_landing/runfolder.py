@@ -1,5 +1,5 @@
-"""The run folder -- config.json, metrics.jsonl, policy.npz, summary.json, checkpoints/ --
-and the lock that keeps a second training run out of a folder a live one holds."""
+"""The run folder -- config.json, metrics.jsonl, policy.npz, summary.json, report.png,
+checkpoints/ -- and the lock that keeps a second training run out of a folder a live one holds."""
 
 import contextlib
 import errno
@@ -14,6 +14,7 @@ CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 POLICY = "policy.npz"
 SUMMARY = "summary.json"
+REPORT = "report.png"  # mjx_landing/report.py: the run at a glance
 CHECKPOINTS = "checkpoints"
 LOCK = ".lock"
 TRAIN_LOG = "train.log"  # written by the time-to-target benchmark: train.py's output

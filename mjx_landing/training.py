@@ -25,6 +25,7 @@ from mjx_landing import randomize, runfolder, signals, wrappers
 from mjx_landing import constants as C
 from mjx_landing import env as landing_env
 from mjx_landing.config import TrainConfig, num_eval_envs, shaping_discount_of
+from mjx_landing.report import write_report
 from mjx_landing.validation import ConfigError, check
 
 FIXED_ON_RESUME = {"ppo": ("hidden_sizes", "activation", "normalize_observations", "num_envs"),
@@ -297,7 +298,7 @@ def summary(run: Run, started: float, stopped_by: int | None) -> dict:
 
 def finish(run: Run, started: float, stopped_by: int | None) -> dict:
     """Writes the final policy (the one that reached the target, else the last), a
-    checkpoint and summary.json."""
+    checkpoint, summary.json and report.png (a failed figure is a warning, not an error)."""
     book = run.book
     if book.target_step is None:  # else policy.npz holds the policy that reached it
         learner = ppo.first(run.state.learner)
@@ -307,6 +308,7 @@ def finish(run: Run, started: float, stopped_by: int | None) -> dict:
     if run.s.lead:
         with run.writes(book.step):
             files.write_json(run.run_dir / runfolder.SUMMARY, result)
+        write_report(run.run_dir)
     return result
 
 
@@ -320,7 +322,7 @@ def open_folder(s: Setup, run_dir: pathlib.Path) -> None:
         return
     files.write_json(run_dir / runfolder.CONFIG, dataclasses.asdict(s.cfg))
     if not s.cfg.resume:
-        for name in (runfolder.METRICS, runfolder.SUMMARY):
+        for name in (runfolder.METRICS, runfolder.SUMMARY, runfolder.REPORT):
             (run_dir / name).unlink(missing_ok=True)
         for _, old in checkpoints.listed(run_dir):
             old.unlink()

@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import checkpoints, cli, eval_inputs, evaluation, inference, ppo, randomize, runfolder, training, video
+from mjx_landing import (checkpoints, cli, eval_inputs, evaluation, inference, ppo, randomize, report, runfolder,
+                         training, video)
 from mjx_landing.config import EnvConfig, EvalConfig, train_config_from_dict
 
 from smoke_runs import (  # tests/ is on sys.path
@@ -88,6 +89,14 @@ def test_resume_continues_from_the_last_checkpoint(killed_run, resumed_run):
     # counting from the checkpoint's (a fresh one would end at LAST - newest).
     step, learner, _ = final_learner(out)
     assert step == LAST and int(learner.normalizer.count.lo) == LAST
+
+
+def test_a_finished_run_writes_its_report(resumed_run):
+    """finish() draws report.png beside summary.json from the run's own files."""
+    out = resumed_run["out"]
+    assert (out / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    run = report.read(out)
+    assert run.summary is not None and [r["step"] for r in run.rows] == EVALUATED
 
 
 def test_a_killed_run_leaves_no_stuck_lock(killed_run, resumed_run):
