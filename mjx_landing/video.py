@@ -92,7 +92,7 @@ class FollowCamera:
     far as fits both (never nearer than ``NEAREST_M``), so the touchdown fills the frame.
     Its pose is a smooth function of the state: frame to frame it moves as little as they."""
 
-    NEAREST_M = 2.0  # closest distance to the midpoint, m: the whole deck in view
+    NEAREST_M = 1.2  # closest distance to the midpoint, m: the whole deck in view, the drone large
     MARGIN = 1.7  # the two points' separation spans at most 1 / MARGIN of the frame's height
 
     def __init__(self, mj_model):
