@@ -105,8 +105,9 @@ def check_video_rate(cfg: EvalConfig, env_cfg: EnvConfig) -> None:
     """EvalInputError unless ``--video-fps`` divides the control rate of the policy's
     environment (``1 / control_dt``): every frame is a state the physics ran through."""
     if cfg.video and video.frame_stride(env_cfg.control_dt, cfg.video_fps) is None:
+        rates = ", ".join(map(str, video.rates(env_cfg.control_dt)))
         raise EvalInputError(f"--video-fps {cfg.video_fps} must divide the control rate "
-                             f"{1 / env_cfg.control_dt:g} Hz: one of {', '.join(map(str, video.rates(env_cfg.control_dt)))}")
+                             f"{1 / env_cfg.control_dt:g} Hz: one of {rates}")
 
 
 def flag_overrides(cfg: EvalConfig, env_cfg: EnvConfig) -> dict:

@@ -125,7 +125,8 @@ def preset_of(config: dict | None) -> str:
 def title(run: Run) -> str:
     s, c = run.summary or {}, run.config or {}
     device = s.get("device")
-    device = f"{device.get('count', '?')} x {device.get('kind', '?')}" if isinstance(device, dict) else "device not recorded"
+    device = (f"{device.get('count', '?')} x {device.get('kind', '?')}" if isinstance(device, dict)
+              else "device not recorded")
     ppo = c.get("ppo", {})
     envs = s.get("num_envs", ppo.get("num_envs", "?"))
     batch = (f" (minibatch {ppo['batch_size']} x {ppo['num_minibatches']})"
@@ -270,7 +271,8 @@ def draw_wall(ax, run: Run) -> None:
     notes = []
     if s is None:
         elapsed = float(run.rows[-1].get("elapsed_s", np.nan))
-        parts = [("elapsed_s", "elapsed at the last evaluation", elapsed, "lightgrey")] if np.isfinite(elapsed) else []
+        parts = [("elapsed_s", "elapsed at the last evaluation", elapsed, "lightgrey")]
+        parts = parts if np.isfinite(elapsed) else []
         notes.append("no breakdown without summary.json")
     else:
         parts, notes = wall_parts(s)

@@ -130,7 +130,8 @@ def _project(scene, point, width: int, height: int):
         return None
     focal = height * gl.frustum_near / (gl.frustum_top - gl.frustum_bottom)
     right = np.cross(forward, up)
-    return width / 2 + focal * float(rel @ right) / depth, height / 2 - focal * float(rel @ up) / depth, depth, focal
+    x, y = width / 2 + focal * float(rel @ right) / depth, height / 2 - focal * float(rel @ up) / depth
+    return x, y, depth, focal
 
 
 def _annotate(frame: np.ndarray, lines: list[str], ring=None) -> np.ndarray:
