@@ -20,6 +20,9 @@ from mjx_landing import constants as C  # names only: MuJoCo must not load befor
 
 HOLD_S = 1.0
 """Seconds the last frame of each episode is held, with its outcome written on it."""
+SHADOW_MAP = 1024
+"""Shadow-map size, pixels, at most; with the floor's reflection off, a frame costs 16 ms
+on a 2-core CPU (Mesa, 320 x 240) against the scene's 55 ms (4096, reflecting)."""
 
 
 def choose_gl_backend(environ=os.environ) -> str:
@@ -203,9 +206,11 @@ def render(path, mj_model, drone_qpos: int, episodes: list[dict], control_dt: fl
         raise ValueError(f"{fps} frames/s does not divide the control rate {1 / control_dt:g} Hz")
     mj_model.vis.global_.offwidth = max(int(mj_model.vis.global_.offwidth), width)
     mj_model.vis.global_.offheight = max(int(mj_model.vis.global_.offheight), height)
+    mj_model.vis.quality.shadowsize = min(int(mj_model.vis.quality.shadowsize), SHADOW_MAP)
     camera = FollowCamera(mj_model)
     data = mujoco.MjData(mj_model)
     renderer = mujoco.Renderer(mj_model, height, width)
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
     hold = hold_frames(fps)
     frames = 0
     try:
