@@ -83,8 +83,8 @@ def read(run_dir) -> Run:
     summary = _read_json(folder / runfolder.SUMMARY, notes)
     if summary is None and not notes:
         notes.append("no summary.json: a run in progress, or one from before summaries")
-    elif summary is not None and summary.get("steps", 0) < rows[-1]["step"]:
-        notes.append(f"summary.json is older than the metrics (step {summary.get('steps'):,}): "
+    elif summary is not None and (summary.get("steps") or 0) < rows[-1]["step"]:
+        notes.append(f"summary.json is older than the metrics (step {summary.get('steps') or 0:,}): "
                      "a resumed run in progress")
         summary = None
     return Run(folder, rows, summary, _read_json(folder / runfolder.CONFIG, notes), tuple(notes))
@@ -150,13 +150,13 @@ def task_label(run: Run, i: int) -> str:
 
 
 # --- The panels ---------------------------------------------------------------------------------
-def _steps(run: Run) -> tuple[np.ndarray, str]:
-    """The rows' env steps on a readable scale, and the axis label."""
-    steps = np.array([r["step"] for r in run.rows], dtype=float)
-    for scale, word in ((1e6, "millions"), (1e3, "thousands")):
-        if steps.max() >= 10 * scale:
-            return steps / scale, f"env steps of the evaluated policy ({word})"
-    return steps, "env steps of the evaluated policy"
+def _step_scale(run: Run) -> tuple[float, str]:
+    """The unit of the env-step axis (1, 1e3 or 1e6) and its label."""
+    last = run.rows[-1]["step"]
+    for unit, word in ((1e6, "millions"), (1e3, "thousands")):
+        if last >= 10 * unit:
+            return unit, f"env steps of the evaluated policy ({word})"
+    return 1.0, "env steps of the evaluated policy"
 
 
 def _series(run: Run, key: str) -> np.ndarray | None:
@@ -173,7 +173,7 @@ def per_task_keys(run: Run) -> list[str]:
     return keys
 
 
-def draw_success(ax, run: Run, x, xlabel) -> None:
+def draw_success(ax, run: Run, x, xlabel, unit: float) -> None:
     keys = per_task_keys(run)
     last = run.rows[-1]
     worst = min(keys, key=lambda k: last[k]) if keys else None
@@ -195,8 +195,8 @@ def draw_success(ax, run: Run, x, xlabel) -> None:
         ax.axhline(100 * target, color="red", ls=":", lw=1.2, label=f"target {100 * target:g} %", gid="target")
     reached = (run.summary or {}).get("steps_to_target")
     if reached is not None:
-        ax.axvline(reached * x[-1] / run.rows[-1]["step"] if run.rows[-1]["step"] else 0, color="red",
-                   lw=1, alpha=0.6, gid="steps_to_target", label=f"target reached: step {reached:,}")
+        ax.axvline(reached / unit, color="red", lw=1, alpha=0.6, gid="steps_to_target",
+                   label=f"target reached: step {reached:,}")
     what = ("per-task success not recorded (an older run): mean only" if not keys else
             f"last: worst {task_label(run, keys.index(worst))} {100 * last[worst]:.0f} %")
     ax.set_title(f"landing success per task, deterministic evaluation\n{what}", fontsize=9)
@@ -309,10 +309,11 @@ def figure(run: Run):
     plt = figures._pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(14, 9), gridspec_kw={"height_ratios": (1.25, 1)})
     (ax_success, ax_reward), (ax_endings, ax_wall) = axes
-    x, xlabel = _steps(run)
+    unit, xlabel = _step_scale(run)
+    x = np.array([r["step"] for r in run.rows], dtype=float) / unit  # (evaluations,)
     for ax, label in ((ax_success, "success"), (ax_reward, "reward"), (ax_endings, "endings"), (ax_wall, "wall")):
         ax.set_label(label)
-    draw_success(ax_success, run, x, xlabel)
+    draw_success(ax_success, run, x, xlabel, unit)
     draw_reward(ax_reward, run, x, xlabel)
     draw_endings(ax_endings, run, x, xlabel)
     draw_wall(ax_wall, run)

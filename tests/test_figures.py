@@ -92,6 +92,7 @@ def test_the_report_of_a_committed_run_carries_its_numbers():
             assert len(success[key].get_ydata()) == len(run.rows)
         assert success["eval/unseen/landed"].get_ydata()[-1] == pytest.approx(100 * last["eval/unseen/landed"])
         assert success["target"].get_ydata()[0] == pytest.approx(100 * run.config["target_success"])
+        assert success["steps_to_target"].get_xdata()[0] == summary["steps_to_target"]  # (steps < 10 000)
         reward = _by_gid(panels["reward"].lines)
         for key in ("eval/episode_reward", "eval/episode_reward/dock", "eval/episode_reward/field",
                     "eval/episode_reward/shaping"):
