@@ -250,8 +250,11 @@ def write(cfg, env, tasks, filmed, evaluated, stream) -> int:
         frames = records["frames"][:steps, i]  # (steps, control_steps, nq)
         states = np.concatenate([qpos0[i][None], frames.reshape(-1, frames.shape[-1])])
         episodes.append({"states": states, "title": title, "outcome": outcome(records, i)})
-        if outcome(evaluated, i * cfg.episodes) != episodes[-1]["outcome"]:
-            differ.append(f"({v:g}, {w:g})")
+        b = i * cfg.episodes
+        table = (outcome(evaluated, b), int(evaluated["active"][:, b].sum()))
+        if table != (episodes[-1]["outcome"], steps):
+            differ.append(f"({v:g}, {w:g}): {episodes[-1]['outcome']} after {steps} steps, in the table "
+                          f"{table[0]} after {table[1]}")
     path = pathlib.Path(cfg.video)
     path.parent.mkdir(parents=True, exist_ok=True)
     print(f"rendering {len(episodes)} episode(s) at {cfg.video_fps} frames/s with "
@@ -262,6 +265,6 @@ def write(cfg, env, tasks, filmed, evaluated, stream) -> int:
     print(f"wrote {path} ({frames} frames, {frames / cfg.video_fps:.1f} s at {cfg.video_fps} frames/s)",
           file=stream)
     if differ:
-        print(f"note: the filmed episode of task(s) {', '.join(differ)} ended otherwise than in the table "
-              "(the same start, run in a smaller batch: float rounding differs)", file=stream)
+        print(f"note: filmed from the same start in a smaller batch, whose float rounding differs (mm), "
+              f"these episodes ended otherwise than the table's: {'; '.join(differ)}", file=stream)
     return frames
