@@ -48,7 +48,8 @@ def test_time_to_target_runs_each_seed_and_prints_the_median(capsys, tmp_path):
     for seed in (0, 1):
         kept = tmp_path / "kept" / f"seed{seed}"
         assert {p.name for p in kept.iterdir()} == {
-            runfolder.CONFIG, runfolder.METRICS, runfolder.POLICY, runfolder.SUMMARY, runfolder.TRAIN_LOG}
+            runfolder.CONFIG, runfolder.METRICS, runfolder.POLICY, runfolder.SUMMARY, runfolder.REPORT,
+            runfolder.TRAIN_LOG}
         assert "target" in (kept / runfolder.TRAIN_LOG).read_text()
 
 
