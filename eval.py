@@ -1,9 +1,9 @@
-"""Evaluate an exported policy per task: ``python eval.py [--policy policies/landing.npz]``."""
+"""Evaluate an exported policy per task: ``python eval.py [--policy runs/latest/policy.npz]``
+(the same as ``mjx-landing-eval``; without ``--policy``, the shipped default policy)."""
 
 import sys
 
-from mjx_landing import cli
-
+from mjx_landing.cli import eval as evaluate_cli
 
 if __name__ == "__main__":
-    sys.exit(cli.eval_main(sys.argv[1:]))
+    sys.exit(evaluate_cli.main(sys.argv[1:]))

@@ -1,8 +1,5 @@
-"""Train the landing policy with PPO: ``python train.py --num-envs 2048``.
-
-``--preset {default,paper,smoke,robust}`` picks the values every other flag defaults to;
-``python train.py --help`` lists every field of the config.
-"""
+"""Train the landing policy with PPO: ``python train.py --num-envs 2048`` (the same as
+``mjx-landing-train``; ``--help`` lists every field of the config)."""
 
 import time
 
@@ -10,7 +7,7 @@ STARTED = time.time()  # times to target count from here, imports included
 
 import sys  # noqa: E402
 
-from mjx_landing import cli  # noqa: E402
+from mjx_landing.cli import train  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(cli.train_main(sys.argv[1:], started=STARTED))
+    sys.exit(train.main(sys.argv[1:], started=STARTED))

@@ -1,6 +1,20 @@
 """mjx_landing: one RL policy that lands a quadrotor on a moving skid-steer UGV (MJX + Brax).
 
-Modules: constants, models, pid, drive, physics, rewards, env, wrappers, config,
-training, export, inference (numpy only), evaluation, video, figures, report, bench, cli.
-Nothing is imported here, so ``mjx_landing.inference`` loads without JAX.
+The subpackages are layers; each imports only from the layers above it in this list
+(and from the shared modules), never from one below (``tests/test_layers.py`` checks):
+
+- shared (this folder): ``constants`` (vehicles, MJCF names, tasks), ``files`` (atomic
+  writes), ``runtime`` (the libraries' set-up) -- they import no other module here;
+- ``sim``: the simulator -- MJCF scene, cascade PID, skid-steer drive, the plant step;
+- ``task``: the landing task -- its config, env, rewards, randomisation, wrappers, scores;
+- ``policy``: the policy file -- export, numpy inference, the JAX apply;
+- ``training``: PPO and the run around it -- config, loop, stop rule, checkpoints, run
+  folder, progress, report;
+- ``evaluation``: rollouts of a policy file -- eval.py's table, suites, video, plots;
+- ``bench``: the throughput benchmark;
+- ``cli``: the command lines (``mjx-landing-train``, ``-eval``, ``-bench``, ``-report``,
+  ``-figures``).
+
+``models`` and ``policies`` are package data (the repository's top-level folders). Nothing
+is imported here, so ``mjx_landing.policy.inference`` loads without JAX.
 """

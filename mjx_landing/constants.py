@@ -1,18 +1,11 @@
-"""Physical constants, model names and file paths (no logic, no JAX).
+"""Physical constants and the names in the MJCF (no logic, no JAX, no files).
 
 Numbers come from the vehicles' published specifications (Crazyflie 2.x as in
 gym-pybullet-drones' ``cf2x``, Clearpath Husky A200) and the paper's task definitions.
+The MJCF files themselves are package data (``mjx_landing.sim.scene``).
 """
 
 import math
-import pathlib
-
-# --- Files -------------------------------------------------------------------------------
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-MODELS_DIR = ROOT / "models"
-SCENE_XML = MODELS_DIR / "scene.xml"
-DRONE_XML = MODELS_DIR / "quadrotor.xml"
-UGV_XML = MODELS_DIR / "husky.xml"
 
 # --- Names in the MJCF (ids are always looked up by these) -------------------------------
 DRONE_BODY = "drone"

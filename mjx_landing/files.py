@@ -1,4 +1,4 @@
-"""Files written whole or not at all, and folders proved writable before a run needs them."""
+"""Files written whole or not at all, and outputs proved writable before a command needs them."""
 
 import json
 import os
@@ -17,6 +17,16 @@ def writable_folder(folder) -> str | None:
     except OSError as e:
         return str(e.strerror or e)
     return None
+
+
+def writable_output(path: str, is_dir: bool) -> str | None:
+    """None if ``path`` (a file, or a folder with ``is_dir``) can be written, else why not."""
+    target = pathlib.Path(path).expanduser()
+    folder = target if is_dir else target.parent
+    if not is_dir and target.is_dir():
+        return f"{target} is a folder"
+    problem = writable_folder(folder)
+    return f"cannot write to {folder}: {problem}" if problem else None
 
 
 def atomic_write(path: pathlib.Path, write) -> None:
@@ -53,3 +63,15 @@ def write_json(path, obj) -> None:
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
+
+
+def save_png(fig, path, dpi: int) -> pathlib.Path:
+    """Writes the matplotlib figure ``fig`` to ``path`` as a PNG (its folder made, temporary
+    file then rename) and closes it."""
+    import matplotlib.pyplot as plt
+
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    plt.close(fig)
+    return path

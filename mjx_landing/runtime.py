@@ -1,11 +1,27 @@
-"""MJX's notice that its optional Warp back-end is missing, kept off the commands' stdout."""
+"""The libraries' set-up, done by the commands and never at import: MJX imported without
+its missing-Warp notice, JAX's persistent compilation cache, jax 0.10's CPU LAPACK hazard,
+matplotlib's file-only back-end, and the versions a run records.
+
+About the LAPACK hazard: no shim can fix it. jax 0.10's CPU LAPACK kernels split a batch
+over XLA's thread pool and wait for the pieces, so two batched Cholesky factorisations
+(MJX's Newton solver) running at once can leave every pool thread waiting (a deadlock,
+seen on 2 cores at 1 020 environments). JAX 0.11.1 and later build without that path.
+"""
 
 import contextlib
 import io
+import pathlib
 import sys
+from importlib import metadata
 
 NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 """What ``import mujoco.mjx`` prints (on stdout) when ``warp-lang`` is not installed."""
+LAPACK_SAFE_BATCH = 160
+"""Largest batch per CPU device not warned about or split: hangs seen at 320 episodes
+(evaluation) and 1 020 environments (training); 160-episode evaluations and the test
+suite's small batches ran without."""
+VERSIONED = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy")
+"""The libraries whose versions a run, a policy file and a benchmark line record."""
 
 
 def import_mjx() -> None:
@@ -19,3 +35,68 @@ def import_mjx() -> None:
     for line in printed.getvalue().splitlines(keepends=True):
         if not line.startswith(NOTICES):
             sys.stdout.write(line)
+
+
+def enable_compile_cache(path: str) -> None:
+    """Keeps compiled programs in ``path`` ('' leaves the cache off): a second run of the
+    same configuration reads them instead of compiling (compile time dominates short runs)."""
+    if path:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", str(pathlib.Path(path).expanduser()))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _jax_version() -> str:
+    import jax
+
+    return jax.__version__
+
+
+def lapack_deadlock_risk(batch: int, backend: str, version: str | None = None) -> bool:
+    """Whether ``batch`` environments per device on ``backend`` may hit JAX 0.10's CPU
+    LAPACK deadlock (``version``: JAX's, by default the installed one)."""
+    major_minor = tuple(int(x) for x in (version or _jax_version()).split(".")[:2])
+    return backend == "cpu" and major_minor == (0, 10) and batch > LAPACK_SAFE_BATCH
+
+
+def cpu_lapack_chunk(batch: int, backend: str, version: str | None = None) -> int | None:
+    """The batch to split ``batch`` episodes into to stay clear of the deadlock -- at most
+    LAPACK_SAFE_BATCH, as even as the chunk count allows (336 episodes: 3 x 112, not 160 +
+    160 + a last 16 padded to 160); None: no split needed."""
+    if not lapack_deadlock_risk(batch, backend, version):
+        return None
+    return -(-batch // -(-batch // LAPACK_SAFE_BATCH))
+
+
+def cpu_lapack_warning(batch: int, backend: str, version: str | None = None) -> str | None:
+    """A one-line warning when ``batch`` environments per device on ``backend`` may hit
+    JAX 0.10's CPU LAPACK deadlock; None otherwise."""
+    if not lapack_deadlock_risk(batch, backend, version):
+        return None
+    version = version or _jax_version()
+    return (f"warning: {batch} environments per CPU device on jax {version}: its CPU LAPACK can "
+            "deadlock at large batches (the run then stops with 0 % CPU); Python 3.12 with "
+            f"jax 0.11.2 has no such problem, or use at most {LAPACK_SAFE_BATCH} envs per device")
+
+
+def pyplot():
+    """matplotlib's pyplot on the Agg back-end (files only, no display); imported when a
+    plot is drawn, so that importing a module that plots costs nothing."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def library_versions() -> dict[str, str]:
+    """VERSIONED's installed versions ("absent" for one that is not)."""
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out

@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from mjx_landing import constants as C  # noqa: E402
-from mjx_landing import physics as P  # noqa: E402
+from mjx_landing.sim import plant as P  # noqa: E402
 
 
 def _version(name):

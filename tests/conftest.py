@@ -16,7 +16,7 @@ import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
-from mjx_landing import physics as P  # noqa: E402
+from mjx_landing.sim import plant as P  # noqa: E402
 
 CACHE_DIR = pathlib.Path(
     os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")

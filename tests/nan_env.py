@@ -6,7 +6,7 @@ code path in a subprocess: every training run there is one compiled program.
 
 import jax.numpy as jnp
 
-from mjx_landing.env import LandingEnv
+from mjx_landing.task.env import LandingEnv
 
 
 class NaNInjectingEnv(LandingEnv):
@@ -20,14 +20,15 @@ class NaNInjectingEnv(LandingEnv):
         return super().step(state, action)
 
 
-# ``python -c DRIVER ARGS...`` is train.py (``sys.exit(cli.train_main(sys.argv[1:]))``) with
+# ``python -c DRIVER ARGS...`` is train.py (``sys.exit(train.main(sys.argv[1:]))``) with
 # NaNInjectingEnv in place of LandingEnv; run it with this folder on PYTHONPATH.
 DRIVER = (
     "import sys\n"
-    "from mjx_landing import cli, env\n"
+    "from mjx_landing.cli import train\n"
+    "from mjx_landing.task import env\n"
     "from nan_env import NaNInjectingEnv\n"
     "env.LandingEnv = NaNInjectingEnv\n"
-    "sys.exit(cli.train_main(sys.argv[1:]))\n"
+    "sys.exit(train.main(sys.argv[1:]))\n"
 )
 
 

@@ -10,7 +10,7 @@ at the time limit.
 
 import jax.numpy as jnp
 
-from mjx_landing.env import LandingEnv
+from mjx_landing.task.env import LandingEnv
 
 LANDS_AT_MOST = 0.15  # m/s: tasks this slow land at once
 

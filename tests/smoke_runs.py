@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 
-from mjx_landing import checkpoints
+from mjx_landing.training import checkpoints
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())

@@ -5,7 +5,9 @@ seed through train.py and reports the median."""
 import json
 import os
 
-from mjx_landing import bench, runfolder, throughput
+from mjx_landing.bench import sweep, throughput
+from mjx_landing.cli import bench as bench_cli
+from mjx_landing.training import run_folder
 
 
 def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, capsys):
@@ -18,9 +20,9 @@ def test_interrupt_in_a_figure_keeps_earlier_lines_and_exits_130(monkeypatch, ca
         return {"value": 500.0, "unit": "env steps/s", "devices": devices, "compile_s": 1.0,
                 "compiling_calls": {"training_step": 1, "begin_evaluation": 1}}
 
-    monkeypatch.setattr(bench, "batch_sharding", lambda n: None)
-    monkeypatch.setattr(bench, "bench_train", fake_bench_train)
-    assert bench.main(["--figures", "train", "--num-envs", "8", "16", "32"]) == 130
+    monkeypatch.setattr(sweep, "batch_sharding", lambda n: None)
+    monkeypatch.setattr(sweep, "bench_train", fake_bench_train)
+    assert bench_cli.main(["--figures", "train", "--num-envs", "8", "16", "32"]) == 130
     out, err = capsys.readouterr()
     rows = [json.loads(line) for line in out.splitlines()]
     assert [(r["figure"], r["num_envs"]) for r in rows] == [("train", 8), ("train_compile", 8)]
@@ -38,7 +40,7 @@ def test_time_to_target_runs_each_seed_and_prints_the_median(capsys, tmp_path):
     args = ["--figures", "time-to-target", "--seeds", "0", "1", "--compile-cache", CACHE,
             "--keep", str(tmp_path / "kept"),
             "--train-args", "--preset smoke --target-success 0 --progress-seconds 0"]
-    assert bench.main(args) == 0
+    assert bench_cli.main(args) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     seeds = [r for r in rows if r["figure"] == "time_to_target"]
     (median,) = [r for r in rows if r["figure"] == "time_to_target_median"]
@@ -48,9 +50,9 @@ def test_time_to_target_runs_each_seed_and_prints_the_median(capsys, tmp_path):
     for seed in (0, 1):
         kept = tmp_path / "kept" / f"seed{seed}"
         assert {p.name for p in kept.iterdir()} == {
-            runfolder.CONFIG, runfolder.METRICS, runfolder.POLICY, runfolder.SUMMARY, runfolder.REPORT,
-            runfolder.TRAIN_LOG}
-        assert "target" in (kept / runfolder.TRAIN_LOG).read_text()
+            run_folder.CONFIG, run_folder.METRICS, run_folder.POLICY, run_folder.SUMMARY, run_folder.REPORT,
+            run_folder.TRAIN_LOG}
+        assert "target" in (kept / run_folder.TRAIN_LOG).read_text()
 
 
 def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, capsys, tmp_path):
@@ -73,7 +75,7 @@ def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, cap
             os.makedirs(out)
             summary = {"target_reached": True, "time_to_target_s": 42.0, "num_envs": 64, "seed": seed,
                        "device": {"count": 1}}
-            with open(os.path.join(out, runfolder.SUMMARY), "w") as f:
+            with open(os.path.join(out, run_folder.SUMMARY), "w") as f:
                 json.dump(summary, f)
 
         def __enter__(self):
@@ -82,10 +84,10 @@ def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, cap
         def __exit__(self, *exc):
             return False
 
-    monkeypatch.setattr(bench, "_git_commit", lambda: None)  # the only other subprocess
+    monkeypatch.setattr(sweep, "_git_commit", lambda: None)  # the only other subprocess
     monkeypatch.setattr(throughput.subprocess, "Popen", FakeTrainPy)
     lines = tmp_path / "ttt.jsonl"
-    assert bench.main(["--figures", "time-to-target", "--seeds", "0", "1", "2", "--out", str(lines)]) == 130
+    assert bench_cli.main(["--figures", "time-to-target", "--seeds", "0", "1", "2", "--out", str(lines)]) == 130
     out, err = capsys.readouterr()
     rows = [json.loads(line) for line in out.splitlines()]
     assert [(r["figure"], r["seed"], r["value"]) for r in rows] == [("time_to_target", 0, 42.0)]

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from mjx_landing import constants as C
-from mjx_landing import rewards, wrappers
-from mjx_landing.config import EnvConfig
-from mjx_landing.env import LandingEnv
+from mjx_landing.sim import scene
+from mjx_landing.task import rewards, wrappers
+from mjx_landing.task.config import EnvConfig
+from mjx_landing.task.env import LandingEnv
 
 BATCH = 9  # one compiled shape for every batched test below
 
@@ -32,7 +33,7 @@ def vreset(env):
 
 def _heights():
     """Top-surface heights of the landing areas and the foot drop of the drone, from the model."""
-    m = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    m = mujoco.MjModel.from_xml_path(str(scene.model_path(scene.SCENE)))
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     top = lambda name: d.geom(name).xpos[2] + m.geom(name).size[2]

@@ -14,10 +14,14 @@ import sys
 
 import numpy as np
 import pytest
-
 from assertions import assert_one_error_line  # tests/ is on sys.path
-from mjx_landing import cli, evaluation, export, inference
-from mjx_landing import env as landing_env
+
+from mjx_landing.cli import eval as eval_cli
+from mjx_landing.cli import parse
+from mjx_landing.cli import train as train_cli
+from mjx_landing.evaluation import evaluate, rollout
+from mjx_landing.policy import export, inference
+from mjx_landing.task import env as landing_env
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -35,9 +39,10 @@ def _trip(*args, **kwargs):
 def no_build(monkeypatch):
     """Building the environment or rolling out a policy fails the test."""
     monkeypatch.setattr(landing_env, "LandingEnv", _trip)
-    for name in ("LandingEnv", "StartRangeEnv", "rollout", "make_rollout_fn"):
-        if hasattr(evaluation, name):
-            monkeypatch.setattr(evaluation, name, _trip)
+    for module in (evaluate, rollout):
+        for name in ("LandingEnv", "rollout", "make_rollout_fn"):
+            if hasattr(module, name):
+                monkeypatch.setattr(module, name, _trip)
 
 
 def _not_a_folder(tmp_path):
@@ -76,18 +81,18 @@ TRAIN_CASES = {
 
 @pytest.mark.parametrize("argv, fragment", TRAIN_CASES.values(), ids=TRAIN_CASES.keys())
 def test_bad_train_command_line(argv, fragment, tmp_path, capsys, no_build):
-    rc = cli.train_main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    rc = train_cli.main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
     assert_one_error_line(rc, capsys.readouterr().err, fragment)
 
 
 def test_output_folder_that_cannot_be_written(tmp_path, capsys, no_build):
-    rc = cli.train_main(["--out", _not_a_folder(tmp_path), "--compile-cache", ""])
+    rc = train_cli.main(["--out", _not_a_folder(tmp_path), "--compile-cache", ""])
     assert_one_error_line(rc, capsys.readouterr().err, "cannot write to output folder")
 
 
 def test_help_prints_everything_and_exits_0(capsys):
     with pytest.raises(SystemExit) as exit_:
-        cli.train_main(["--preset", "smoke", "--help"])
+        train_cli.main(["--preset", "smoke", "--help"])
     assert exit_.value.code in (0, None)
     out = capsys.readouterr().out
     for flag in ("--preset", "--num-envs", "--batch-size", "--episode-length", "--out", "--seed"):
@@ -151,12 +156,12 @@ def test_bad_eval_command_line(argv, fragment, policy_files, capsys, no_build):
     argv = [a.format(d=policy_files) for a in argv]
     if "--policy" not in argv:
         argv += ["--policy", str(policy_files / "good.npz")]
-    rc = cli.eval_main(argv)
+    rc = eval_cli.main(argv)
     assert_one_error_line(rc, capsys.readouterr().err, fragment)
 
 
 def test_eval_json_that_cannot_be_written(policy_files, tmp_path, capsys, no_build):
-    rc = cli.eval_main(["--policy", str(policy_files / "good.npz"), "--json",
+    rc = eval_cli.main(["--policy", str(policy_files / "good.npz"), "--json",
                         str(pathlib.Path(_not_a_folder(tmp_path)) / "eval.json")])
     assert_one_error_line(rc, capsys.readouterr().err, "--json: cannot write to")
 
@@ -172,7 +177,7 @@ def test_bad_video_flags(argv, fragment, policy_files, tmp_path, capsys, monkeyp
     argv = [a.format(bad=_not_a_folder(tmp_path), tmp=tmp_path) for a in argv]
     if "--video" not in argv:
         argv += ["--video", str(tmp_path / "landing.mp4")]
-    rc = cli.eval_main(["--policy", str(policy_files / "good.npz"), *argv])
+    rc = eval_cli.main(["--policy", str(policy_files / "good.npz"), *argv])
     assert_one_error_line(rc, capsys.readouterr().err, fragment)
 
 
@@ -216,4 +221,4 @@ def test_eval_py_truncated_policy_is_one_line_status_2(policy_files):
 def test_the_tyro_hook_the_one_line_errors_rely_on_is_there():
     """cli words tyro's parse errors through tyro's private ``_errors`` module (its hook and
     event classes); a tyro without them would fall back to worse messages: fail here."""
-    assert cli.tyro_errors() is not None, "tyro's _errors module lacks on_parse_error or " + ", ".join(cli.TYRO_EVENTS)
+    assert parse.tyro_errors() is not None, "tyro's _errors module lacks on_parse_error or " + ", ".join(parse.TYRO_EVENTS)

@@ -11,10 +11,13 @@ import sys
 
 import numpy as np
 import pytest
-
 from assertions import assert_one_error_line  # tests/ is on sys.path
-from mjx_landing import figures, report
-from mjx_landing.config import PRESETS, shaping_discount_of
+
+from mjx_landing import runtime
+from mjx_landing.cli import report as report_cli
+from mjx_landing.task.config import shaping_discount_of
+from mjx_landing.training import curves, report
+from mjx_landing.training.config import PRESETS
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 REPORTED_RUN = ROOT / "docs" / "runs" / "cpu_report_seed0"  # the README's report
@@ -24,7 +27,7 @@ OLD_RUN = ROOT / "docs" / "runs" / "h100_default_v3_seed0"  # metrics.jsonl of t
 def _write_run(path, steps, rewards, landed):
     path.mkdir()
     lines = [
-        json.dumps({"step": s, figures.REWARD_KEY: r, figures.SUCCESS_KEY: l})
+        json.dumps({"step": s, curves.REWARD_KEY: r, curves.SUCCESS_KEY: l})
         for s, r, l in zip(steps, rewards, landed)
     ]
     # a line without evaluation keys (as a progress record would be) must be skipped
@@ -35,7 +38,7 @@ def _write_run(path, steps, rewards, landed):
 def test_mean_std_on_the_evaluation_steps_up_to_the_shortest_run():
     a = (np.array([0.0, 10.0, 20.0]), np.array([0.0, 2.0, 4.0]))
     b = (np.array([0.0, 10.0]), np.array([2.0, 6.0]))
-    grid, mean, std = figures.mean_std_on_grid([a, b])
+    grid, mean, std = curves.mean_std_on_grid([a, b])
     np.testing.assert_array_equal(grid, [0.0, 10.0])
     np.testing.assert_allclose(mean, [1.0, 4.0])
     np.testing.assert_allclose(std, [1.0, 2.0])
@@ -44,7 +47,7 @@ def test_mean_std_on_the_evaluation_steps_up_to_the_shortest_run():
 def test_mean_std_interpolates_runs_evaluated_at_other_steps():
     a = (np.array([0.0, 10.0]), np.array([0.0, 10.0]))
     b = (np.array([0.0, 4.0, 10.0]), np.array([0.0, 0.0, 6.0]))
-    grid, mean, _ = figures.mean_std_on_grid([a, b])
+    grid, mean, _ = curves.mean_std_on_grid([a, b])
     np.testing.assert_array_equal(grid, [0.0, 4.0, 10.0])
     np.testing.assert_allclose(mean, [0.0, 2.0, 8.0])  # a is 4.0 at step 4
 
@@ -56,12 +59,12 @@ def test_fig4_writes_a_png_from_three_runs(tmp_path):
         _write_run(run, [0, 100, 200], [0.0, 30.0 + seed, 60.0], [0.0, 0.5 + 0.1 * seed, 1.0])
         runs.append(str(run))
     out = tmp_path / "fig" / "fig4.png"
-    assert figures.main([*runs, "--out", str(out)]) == 0
+    assert report_cli.fig4_main([*runs, "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_missing_metrics_is_a_one_line_error(tmp_path, capsys):
-    assert figures.main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "f.png")]) == 2
+    assert report_cli.fig4_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "f.png")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: no metrics.jsonl in") and err.count("\n") == 1
     assert not (tmp_path / "f.png").exists()
@@ -112,7 +115,7 @@ def test_the_report_of_a_committed_run_carries_its_numbers():
                      report.preset_of(run.config)):
             assert fact in heading, heading
     finally:
-        figures._pyplot().close(fig)
+        runtime.pyplot().close(fig)
 
 
 def test_an_older_run_folder_reports_what_it_recorded(tmp_path):
@@ -123,13 +126,13 @@ def test_an_older_run_folder_reports_what_it_recorded(tmp_path):
     fig = report.figure(run)
     try:
         panels = _panels(fig)
-        mean = _by_gid(panels["success"].lines)[figures.SUCCESS_KEY]
-        assert mean.get_ydata()[-1] == pytest.approx(100 * run.rows[-1][figures.SUCCESS_KEY])
+        mean = _by_gid(panels["success"].lines)[curves.SUCCESS_KEY]
+        assert mean.get_ydata()[-1] == pytest.approx(100 * run.rows[-1][curves.SUCCESS_KEY])
         assert "no breakdown without summary.json" in " ".join(t.get_text() for t in panels["wall"].texts)
         assert _by_gid(panels["wall"].patches)["elapsed_s"].get_width() == pytest.approx(run.rows[-1]["elapsed_s"])
     finally:
-        figures._pyplot().close(fig)
-    assert report.main([str(OLD_RUN), "--out", str(tmp_path / "old.png")]) == 0
+        runtime.pyplot().close(fig)
+    assert report_cli.main([str(OLD_RUN), "--out", str(tmp_path / "old.png")]) == 0
     assert (tmp_path / "old.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -165,14 +168,14 @@ def test_a_failed_report_is_a_warning_and_leaves_the_run_folder_alone(tmp_path, 
 ], ids=["no folder", "no metrics", "no rows"])
 def test_a_report_of_a_folder_without_metrics_is_a_one_line_error(make, fragment, tmp_path, capsys):
     make(tmp_path / "run")
-    rc = report.main([str(tmp_path / "run"), "--out", str(tmp_path / "r.png")])
+    rc = report_cli.main([str(tmp_path / "run"), "--out", str(tmp_path / "r.png")])
     assert_one_error_line(rc, capsys.readouterr().err, fragment)
     assert not (tmp_path / "r.png").exists()
 
 
 def test_a_report_that_cannot_be_written_is_a_one_line_error(tmp_path, capsys):
     (tmp_path / "file").write_text("a file, not a folder")
-    rc = report.main([str(OLD_RUN), "--out", str(tmp_path / "file" / "report.png")])
+    rc = report_cli.main([str(OLD_RUN), "--out", str(tmp_path / "file" / "report.png")])
     assert_one_error_line(rc, capsys.readouterr().err, "--out: cannot write to")
 
 

@@ -11,8 +11,9 @@ import math
 
 import pytest
 
-from mjx_landing import runfolder, training
-from mjx_landing.config import EnvConfig, PPOConfig, TrainConfig
+from mjx_landing.task.config import EnvConfig
+from mjx_landing.training import loop, run_folder
+from mjx_landing.training.config import PPOConfig, TrainConfig
 
 TASK = EnvConfig(start_radius=0.1, start_elevation=math.pi / 2, start_deviation=0.03, tasks=((0.0, 0.0),),
                  episode_length=10, shaping_k=0.1)
@@ -28,8 +29,8 @@ def test_success_rises_from_near_zero_to_a_clear_majority(tmp_path):
     # 64 evaluation episodes: a 90 % target needs 61 of them (the stop rule's test)
     cfg = TrainConfig(env=TASK, ppo=PPO, out=str(tmp_path / "run"), eval_episodes=64, target_success=0.9,
                       checkpoint_every=0.0, progress_seconds=30, compile_cache=CACHE)
-    result = training.train(cfg)
-    rows = runfolder.read_metrics(tmp_path / "run" / "metrics.jsonl")
+    result = loop.train(cfg)
+    rows = run_folder.read_metrics(tmp_path / "run" / "metrics.jsonl")
     success = [r["eval/task0/landed"] for r in rows]
     assert success[0] <= 0.1, success  # holding position: no landings
     assert result.summary["target_reached"], success  # an evaluation showed >= 90 %

@@ -22,10 +22,14 @@ import sys
 import jax
 import numpy as np
 import pytest
-
 from assertions import assert_one_error_line  # tests/ is on sys.path
-from mjx_landing import checkpoints, cli, distributed, inference, training
-from mjx_landing.config import PRESETS
+
+from mjx_landing.bench import sweep
+from mjx_landing.cli import bench as bench_cli
+from mjx_landing.cli import train as train_cli
+from mjx_landing.policy import inference
+from mjx_landing.training import checkpoints, hosts, loop
+from mjx_landing.training.config import PRESETS
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TEST_CACHE = os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")
@@ -81,7 +85,7 @@ def fake_initialize(monkeypatch):
         calls.append(("initialize", kwargs))
         raise Tripwire("initialize reached")
 
-    real_check = training.check
+    real_check = loop.check
 
     def check(*args):
         calls.append(("validate", None))
@@ -89,7 +93,7 @@ def fake_initialize(monkeypatch):
 
     monkeypatch.setattr(jax.distributed, "initialize", initialize)
     monkeypatch.setattr(jax.distributed, "is_initialized", lambda: False)
-    monkeypatch.setattr(training, "check", check)
+    monkeypatch.setattr(loop, "check", check)
     return calls
 
 
@@ -111,7 +115,7 @@ DISTRIBUTED_CASES = {
 
 @pytest.mark.parametrize("argv, fragment", DISTRIBUTED_CASES.values(), ids=DISTRIBUTED_CASES.keys())
 def test_bad_multi_host_flags_are_one_line_errors(argv, fragment, tmp_path, capsys, fake_initialize):
-    rc = cli.train_main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    rc = train_cli.main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
     assert_one_error_line(rc, capsys.readouterr().err, fragment)
     assert not any(name == "initialize" for name, _ in fake_initialize)
     assert not (tmp_path / "run").exists()
@@ -124,12 +128,12 @@ def test_bad_multi_host_flags_are_one_line_errors(argv, fragment, tmp_path, caps
 ], ids=["explicit", "detected"])
 def test_initialize_comes_before_validation(argv, expected, tmp_path, fake_initialize):
     with pytest.raises(Tripwire):
-        cli.train_main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
+        train_cli.main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
     assert fake_initialize == [("initialize", expected)]  # validate (the backend) not yet reached
 
 
 def test_single_process_run_does_not_initialize(fake_initialize):
-    assert distributed.initialize(PRESETS["smoke"]) is False
+    assert hosts.initialize(PRESETS["smoke"]) is False
     assert fake_initialize == []
 
 
@@ -138,7 +142,7 @@ def test_failed_initialize_is_one_line(tmp_path, capsys, monkeypatch, fake_initi
         raise ValueError("coordinator_address should be defined.")
 
     monkeypatch.setattr(jax.distributed, "initialize", refuse)
-    rc = cli.train_main(["--distributed", "True", "--out", str(tmp_path / "run"), "--compile-cache", ""])
+    rc = train_cli.main(["--distributed", "True", "--out", str(tmp_path / "run"), "--compile-cache", ""])
     assert_one_error_line(rc, capsys.readouterr().err,
                           "jax.distributed.initialize failed: coordinator_address should be defined. "
                           "(no Slurm, Open MPI or TPU cluster")
@@ -150,19 +154,19 @@ def test_resume_does_not_inherit_the_launch(tmp_path):
     cfg = dataclasses.replace(PRESETS["smoke"], coordinator="10.0.0.1:1234", num_processes=2,
                               process_id=0, distributed=True)
     (run / "config.json").write_text(json.dumps(dataclasses.asdict(cfg)))
-    resumed = cli.parse_train_args(["--resume", str(run), "--process-id", "1"])
+    resumed = train_cli.parse_train_args(["--resume", str(run), "--process-id", "1"])
     assert (resumed.coordinator, resumed.num_processes, resumed.process_id, resumed.distributed) == (None, None, 1, False)
 
 
 def test_other_processes_write_nothing(tmp_path, monkeypatch):
     """A process that is not process 0 trains (the smoke run's program) and writes no
     file: no run folder, config, metrics, policy, checkpoint, summary or TensorBoard."""
-    monkeypatch.setattr(training.distributed, "is_lead", lambda: False)
+    monkeypatch.setattr(hosts, "is_lead", lambda: False)
     out = tmp_path / "run"
     cfg = dataclasses.replace(PRESETS["smoke"], out=str(out), compile_cache=TEST_CACHE, tensorboard=True,
                               checkpoint_every=0.000001)
     stream = io.StringIO()
-    result = training.train(cfg, stream=stream)
+    result = loop.train(cfg, stream=stream)
     assert not out.exists(), sorted(p.name for p in out.rglob("*"))
     assert stream.getvalue().startswith("process 0 of 1: training on 1 local cpu device(s)")
     assert result.steps == 2160 and result.summary["evaluations"] >= 3
@@ -178,7 +182,7 @@ def test_real_initialize_runs_before_any_backend(tmp_path):
         port = s.getsockname()[1]
     script = ("import sys, jax\n"
               "from mjx_landing import cli\n"
-              "rc = cli.train_main(sys.argv[1:])\n"
+              "rc = train_cli.main(sys.argv[1:])\n"
               "print('distributed initialized:', jax.distributed.is_initialized())\n"
               "sys.exit(rc)\n")
     proc = run_script("-c", script, "--preset", "smoke", "--coordinator", f"127.0.0.1:{port}",
@@ -192,7 +196,7 @@ def test_real_initialize_runs_before_any_backend(tmp_path):
 def test_bench_sweeps_devices_and_reports_the_scaling(monkeypatch, capsys):
     """``--devices 1 2``: a train line per device count, then train_scaling (2-device rate /
     1-device rate). bench_train is replaced: the plumbing, not the speed, is under test."""
-    from mjx_landing import bench
+
 
     rates = {1: 1000.0, 2: 1900.0}
 
@@ -201,9 +205,9 @@ def test_bench_sweeps_devices_and_reports_the_scaling(monkeypatch, capsys):
                 "compiling_calls": {"training_step": 1, "begin_evaluation": 1}}
 
     monkeypatch.setattr(jax, "local_device_count", lambda: 2)
-    monkeypatch.setattr(bench, "batch_sharding", lambda n: None)
-    monkeypatch.setattr(bench, "bench_train", fake_bench_train)
-    assert bench.main(["--figures", "train", "--num-envs", "8", "--devices", "1", "2"]) == 0
+    monkeypatch.setattr(sweep, "batch_sharding", lambda n: None)
+    monkeypatch.setattr(sweep, "bench_train", fake_bench_train)
+    assert bench_cli.main(["--figures", "train", "--num-envs", "8", "--devices", "1", "2"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     train = [(r["devices"], r["value"]) for r in rows if r["figure"] == "train"]
     assert train == [(1, 1000.0), (2, 1900.0)]
@@ -211,14 +215,14 @@ def test_bench_sweeps_devices_and_reports_the_scaling(monkeypatch, capsys):
     assert scaling["devices"] == 2 and scaling["reference_devices"] == 1 and scaling["num_envs"] == 8
     assert scaling["value"] == pytest.approx(1.9) and scaling["efficiency"] == pytest.approx(0.95)
     with pytest.raises(SystemExit):
-        bench.parse_args(["--devices", "3"])
+        bench_cli.parse_args(["--devices", "3"])
 
 
 def test_a_second_process_places_its_environments_by_the_global_device_index(monkeypatch):
     """Under ``pmap`` on several hosts the axis index is already global: process 1's first
     device is device ``local_devices`` of the run, and its environments' offset is that
     index times the batch, nothing added for the process (which used to count it twice)."""
-    from mjx_landing import wrappers
+    from mjx_landing.task import wrappers
 
     monkeypatch.setattr(jax, "process_index", lambda: 1)  # as process 1 of 2 sees itself
     offsets = jax.pmap(lambda _: wrappers.batch_offset(4), axis_name=wrappers.PMAP_AXIS)(np.zeros(1))

@@ -16,10 +16,9 @@ import pytest
 from mujoco import mjx
 
 from mjx_landing import constants as C
-from mjx_landing import models
-from mjx_landing import physics as P
-from mjx_landing import pid
-from mjx_landing.config import EnvConfig
+from mjx_landing.sim import pid, scene
+from mjx_landing.sim import plant as P
+from mjx_landing.task.config import EnvConfig
 
 CONTROL_DT = 0.02
 HORIZON = 500  # control steps: 10 s
@@ -123,7 +122,7 @@ def _close(actual, expected, rel=0.01):
     return np.allclose(actual, expected, rtol=rel, atol=0.0)
 
 
-@pytest.mark.parametrize("path", [C.SCENE_XML, C.DRONE_XML, C.UGV_XML], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [scene.model_path(scene.SCENE), scene.model_path(scene.DRONE), scene.model_path(scene.UGV)], ids=lambda p: p.name)
 def test_models_load_in_mujoco_and_mjx(path):
     model = mujoco.MjModel.from_xml_path(str(path))
     data = mujoco.MjData(model)
@@ -136,7 +135,7 @@ def test_models_load_in_mujoco_and_mjx(path):
 
 
 def test_model_constants_match_spec():
-    model = models.load_model()
+    model = scene.load_model()
     drone = model.body(C.DRONE_BODY)
     assert _close(drone.mass[0], C.CF_MASS)
     assert _close(model.body_subtreemass[drone.id], C.CF_MASS)  # geoms carry no mass
@@ -163,7 +162,7 @@ def test_model_constants_match_spec():
 def test_landing_deck_sits_on_the_chassis_with_the_target_on_the_inner_area():
     """Both landing areas rest on the chassis top; the inner one is 4 mm proud of the outer,
     and the landing-target site lies at the centre of its top surface."""
-    model = models.load_model()
+    model = scene.load_model()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     top = lambda name: data.geom(name).xpos[2] + model.geom(name).size[2]
@@ -184,7 +183,7 @@ def test_ugv_starts_at_rest():
     A chassis started exactly at the wheel radius put every wheel contact at distance 0,
     on or off by float rounding: a random first-step yaw kick, different in a batch.
     """
-    model = models.load_model()
+    model = scene.load_model()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     wheels = {model.geom(f"{j}_geom").id for j in C.WHEEL_JOINTS}
@@ -209,7 +208,7 @@ def test_scene_gravity_is_the_controllers(physics):
     assert pid.PIDGains().gravity == C.GRAVITY
     gravity = (0.0, 0.0, -C.GRAVITY)
     np.testing.assert_allclose(np.asarray(physics.model.opt.gravity), gravity, rtol=1e-6)  # MJX
-    model = models.load_model()
+    model = scene.load_model()
     np.testing.assert_array_equal(model.opt.gravity, gravity)
     data = mujoco.MjData(model)
     rotors = [model.actuator(n).id for n in C.ROTOR_ACTUATORS]
@@ -222,7 +221,7 @@ def test_scene_gravity_is_the_controllers(physics):
 
 def test_rotor_actuators_match_spec():
     """Rotor sites at ROTOR_POSITIONS; drag torque km/kf * thrust with ROTOR_YAW_SIGNS."""
-    model = models.load_model()
+    model = scene.load_model()
     for i, name in enumerate(C.ROTOR_ACTUATORS):
         act = model.actuator(name)
         site = model.site(int(act.trnid[0]))
@@ -323,7 +322,7 @@ def test_mixer_decouples_axes(axis):
 
 def test_roll_torque_in_mujoco_does_not_yaw():
     """Feeding the mixer a pure roll torque and simulating the drone (MuJoCo C) keeps yaw."""
-    model = mujoco.MjModel.from_xml_path(str(C.DRONE_XML))
+    model = mujoco.MjModel.from_xml_path(str(scene.model_path(scene.DRONE)))
     model.opt.gravity[:] = (0.0, 0.0, -C.GRAVITY)
     data = mujoco.MjData(model)
     gains = pid.PIDGains()
@@ -463,7 +462,7 @@ def touchdowns(physics, data0):
     holds the weight and the drone keeps v until its feet touch; after that the set-point
     runs on below the plate and the cascade presses the drone onto it.
     """
-    mj_model = models.load_model(physics.model.opt.timestep)
+    mj_model = scene.load_model(physics.model.opt.timestep)
     mj_data = mujoco.MjData(mj_model)
     mujoco.mj_forward(mj_model, mj_data)
     geom = mj_model.geom(C.INNER_AREA_GEOM)

@@ -6,10 +6,11 @@ a new one starts from a fresh snapshot with the same start keys."""
 import jax
 import numpy as np
 import pytest
-
-from mjx_landing import ppo, wrappers
-from mjx_landing.config import PPOConfig
 from toy_env import CountdownEnv, ToyConfig
+
+from mjx_landing.task import wrappers
+from mjx_landing.training import ppo
+from mjx_landing.training.config import PPOConfig
 
 LIMIT = 40  # policy steps: the episodes' time limit
 EVAL_TASKS = ((0.1, 0.0), (0.2, 0.0), (0.4, 0.0))  # their episodes land at steps 1, 2 and 4
@@ -35,7 +36,7 @@ def stepped(programs, state, n, stop=False):
     reports = []
     for _ in range(n):
         state, report = programs.step(state, ppo.hyper(P), np.full((1,), stop))
-        reports.append(jax.device_get(ppo.first(report)))
+        reports.append(jax.device_get(ppo.first_replica(report)))
     return state, reports
 
 
@@ -49,15 +50,15 @@ def test_an_evaluation_counts_each_episode_once_and_ends_with_its_last(programs)
         np.testing.assert_array_equal(report.evaluation["episodes"], [2, 2, 2])
         np.testing.assert_array_equal(report.evaluation["landed"], [2, 2, 2])
         np.testing.assert_array_equal(report.evaluation["length"], [2, 4, 8])  # 2 episodes each
-    assert int(ppo.first(state.evaluation.policy_steps)) == 4
+    assert int(ppo.first_replica(state.evaluation.policy_steps)) == 4
     # the 4 training environments (task 0.3) landed at policy steps 3 and 6: reported as they ended
     assert [r.episodes["episodes"] for r in (one, two, three)] == [0, 4, 4]
     assert [r.episodes["landed"] for r in (one, two, three)] == [0, 4, 4]
 
-    snapshot = ppo.first(state.evaluation.policy)
+    snapshot = ppo.first_replica(state.evaluation.policy)
     state = programs.begin_evaluation(state)
-    learner = ppo.first(state.learner)
-    fresh = ppo.first(state.evaluation.policy)
+    learner = ppo.first_replica(state.learner)
+    fresh = ppo.first_replica(state.evaluation.policy)
     for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves((learner.normalizer, learner.params.policy))):
         np.testing.assert_array_equal(a, b)  # the new snapshot is the learner of now
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(snapshot), jax.tree.leaves(fresh)))
@@ -69,7 +70,7 @@ def test_rows_run_their_quota_of_episodes_back_to_back():
     """3 episodes a task over 2 rows: the first row of each task runs 2, the second 1."""
     programs = make_programs(eval_episodes=3)
     state = programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
-    evaluation = ppo.first(state.evaluation)
+    evaluation = ppo.first_replica(state.evaluation)
     np.testing.assert_array_equal(evaluation.task, [0, 1, 2, 0, 1, 2])
     np.testing.assert_array_equal(evaluation.quota, [2, 2, 2, 1, 1, 1])
     state, reports = stepped(programs, state, 4)  # policy steps 1-2, 3-4, 5-6, 7-8
@@ -81,10 +82,10 @@ def test_rows_run_their_quota_of_episodes_back_to_back():
     np.testing.assert_array_equal(reports[-1].evaluation["length"], [3, 6, 12])  # 3 episodes each
 
     # The next evaluation starts its rows where the first did: the same keys, the same starts.
-    first = ppo.first(programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1)).env.obs)
-    assert not np.array_equal(ppo.first(state.env.obs)[4:], first[4:])
+    first = ppo.first_replica(programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1)).env.obs)
+    assert not np.array_equal(ppo.first_replica(state.env.obs)[4:], first[4:])
     state = programs.begin_evaluation(state)
-    np.testing.assert_array_equal(ppo.first(state.env.obs)[4:], first[4:])
+    np.testing.assert_array_equal(ppo.first_replica(state.env.obs)[4:], first[4:])
 
 
 def test_a_stop_request_of_any_device_reaches_every_report(programs):

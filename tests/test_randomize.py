@@ -26,12 +26,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_landing import cli, eval_inputs, evaluation, export, models, randomize, suite, wrappers
 from mjx_landing import constants as C
-from mjx_landing import physics as P
-from mjx_landing.config import EvalConfig, PRESETS, EnvConfig, train_config_from_dict
-from mjx_landing.validation import check_ranges
-from mjx_landing.env import LandingEnv
+from mjx_landing.cli import parse
+from mjx_landing.cli import train as train_cli
+from mjx_landing.evaluation import evaluate, inputs, suite
+from mjx_landing.evaluation.config import EvalConfig
+from mjx_landing.policy import export
+from mjx_landing.sim import plant as P
+from mjx_landing.sim import scene
+from mjx_landing.task import randomize, wrappers
+from mjx_landing.task.config import EnvConfig, check_ranges
+from mjx_landing.task.env import LandingEnv
+from mjx_landing.training.config import PRESETS, train_config_from_dict
 
 BATCH = 22
 STEPS = 60  # policy steps (12 s)
@@ -279,7 +285,7 @@ def test_tyre_friction_changes_the_ugv_and_is_what_its_contacts_carry(runs, env)
     data = runs["last"].pipeline_state
     contact = getattr(data, "_impl", data).contact
     geoms = np.asarray(contact.geom)  # (22, ncon, 2)
-    m = models.load_model()
+    m = scene.load_model()
     wheel_geoms = [int(m.pair_geom2[p]) for p in env.physics.ids.wheel_pairs]
     rows = np.isin(geoms[0, :, 1], wheel_geoms)
     assert set(geoms[0, rows, 1]) == set(wheel_geoms)  # the four tyres' contacts
@@ -403,10 +409,10 @@ def test_config_json_round_trips_the_ranges_and_old_files_still_load():
 
 
 def test_train_command_line_sets_the_ranges(tmp_path):
-    cfg = cli.parse_train_args(["--preset", "robust", "--mass-scale", "0.9", "1.1", "--action-delay", "0", "1"])
+    cfg = train_cli.parse_train_args(["--preset", "robust", "--mass-scale", "0.9", "1.1", "--action-delay", "0", "1"])
     assert cfg.env.mass_scale == (0.9, 1.1) and cfg.env.action_delay == (0, 1)
     assert cfg.env.task_box == ((0.0, 0.4), (-1.0, 1.0))
-    cfg = cli.parse_train_args(["--preset", "robust", "--task-box", "None", "--task-jitter", "0.05", "0.3"])
+    cfg = train_cli.parse_train_args(["--preset", "robust", "--task-box", "None", "--task-jitter", "0.05", "0.3"])
     assert cfg.env.task_box is None
 
 
@@ -435,10 +441,10 @@ def test_suite_conditions_are_the_ends_of_the_robust_ranges():
     assert by["friction-0.5"] == {"wheel_friction": (e.wheel_friction[0],) * 2}
     assert by["command-change"] == {"command_change_prob": 1.0, "task_box": e.task_box}
     for s in suite.SUITES.values():  # the grids span the box
-        speeds, turn_rates = eval_inputs.parse_grid(s.grid)
+        speeds, turn_rates = inputs.parse_grid(s.grid)
         assert (speeds[0], speeds[-1]) == e.task_box[0] and (turn_rates[0], turn_rates[-1]) == e.task_box[1]
     ci = suite.SUITES["robust-ci"]
-    assert ci.episodes >= 8 and len(eval_inputs.parse_tasks(ci.tasks)) == 3
+    assert ci.episodes >= 8 and len(inputs.parse_tasks(ci.tasks)) == 3
 
 
 def _tiny_policy(path, env_config: EnvConfig):
@@ -464,7 +470,7 @@ def suite_run(tmp_path_factory):
             "--episode-length", "3", "--tasks", "0.2,0.5", "--grid", "0:0.2:2,0.5:0.5:1",
             "--json", str(d / "suite.json"), "--plots", str(d / "plots"), "--compile-cache", ""]
     stream = io.StringIO()
-    returned = evaluation.evaluate(cli.parse(EvalConfig, argv, "eval.py"), stream=stream)
+    returned = evaluate.evaluate(parse.parse(EvalConfig, argv, "eval.py"), stream=stream)
     return {"dir": d, "stdout": stream.getvalue(), "json": json.loads((d / "suite.json").read_text()),
             "returned": returned}
 

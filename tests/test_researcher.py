@@ -25,14 +25,29 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.training.agents.ppo import networks as ppo_networks
-
-from mjx_landing import (checkpoints, cli, eval_inputs, evaluation, inference, ppo, randomize, report, runfolder,
-                         training, video)
-from mjx_landing.config import EnvConfig, EvalConfig, train_config_from_dict
-
 from smoke_runs import (  # tests/ is on sys.path
-    CACHE, ENV, EVALUATED, LAST, ROOT, STEP, TASK_JITTER, _checkpoint_steps, _metrics, _steps,
+    CACHE,
+    ENV,
+    EVALUATED,
+    LAST,
+    ROOT,
+    STEP,
+    TASK_JITTER,
+    _checkpoint_steps,
+    _metrics,
+    _steps,
 )
+
+from mjx_landing.cli import eval as eval_cli
+from mjx_landing.cli import train as train_cli
+from mjx_landing.evaluation import evaluate, inputs, rollout, video
+from mjx_landing.evaluation.config import EvalConfig
+from mjx_landing.policy import inference, jax_policy
+from mjx_landing.task import randomize
+from mjx_landing.task.config import EnvConfig
+from mjx_landing.task.env import LandingEnv
+from mjx_landing.training import checkpoints, loop, ppo, prepare, report, run_folder
+from mjx_landing.training.config import train_config_from_dict
 
 # One xdist worker runs every module that reads the suite's smoke training run.
 pytestmark = pytest.mark.xdist_group("smoke_run")
@@ -64,10 +79,10 @@ def test_progress_lines_with_step_and_eta_appear_while_training(killed_run):
 def final_learner(run_dir):
     """The learner of the run's newest checkpoint, read through the run's own config."""
     cfg = train_config_from_dict(json.loads((run_dir / "config.json").read_text()))
-    s = training.setup(dataclasses.replace(cfg, resume=None))
+    s = prepare.setup(dataclasses.replace(cfg, resume=None))
     step, path = checkpoints.listed(run_dir)[-1]
-    state, _ = checkpoints.load(path, training.template(s))
-    return step, ppo.first(state.learner), s
+    state, _ = checkpoints.load(path, prepare.template(s))
+    return step, ppo.first_replica(state.learner), s
 
 
 def test_resume_continues_from_the_last_checkpoint(killed_run, resumed_run):
@@ -103,7 +118,7 @@ def test_a_finished_run_writes_its_report(resumed_run):
 def test_a_killed_run_leaves_no_stuck_lock(killed_run, resumed_run):
     """SIGKILLed while it held the folder's lock: the resume took it, and it is free now."""
     assert (killed_run["out"] / ".lock").exists()
-    with runfolder.Lock(killed_run["out"]):
+    with run_folder.Lock(killed_run["out"]):
         pass
 
 
@@ -117,7 +132,7 @@ def test_resume_with_nothing_left_restores_the_checkpoint_exactly(resumed_run, t
     cfg = train_config_from_dict(json.loads((copy / "config.json").read_text()))
     cfg = dataclasses.replace(cfg, out=str(copy), resume=str(copy),
                               ppo=dataclasses.replace(cfg.ppo, num_timesteps=LAST))
-    result = training.train(cfg, stream=open(os.devnull, "w"))
+    result = loop.train(cfg, stream=open(os.devnull, "w"))
     assert result.steps == LAST and result.summary["steps"] == LAST
     got = inference.load_policy(copy / "policy.npz")
     assert got.metadata["env_steps"] == LAST
@@ -133,7 +148,7 @@ def test_resume_with_nothing_left_restores_the_checkpoint_exactly(resumed_run, t
 ])
 def test_resume_refuses_what_the_checkpoint_cannot_continue(killed_run, flags, message, capsys, tmp_path):
     flags = [f.format(tmp=tmp_path) for f in flags]
-    assert cli.train_main(["--resume", str(killed_run["out"]), *flags]) == 2
+    assert train_cli.main(["--resume", str(killed_run["out"]), *flags]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and "\n" not in err
 
@@ -218,13 +233,13 @@ def test_action_delay_and_obs_noise_change_the_rollout(eval_run):
     # same program: a cache hit; the domains handed in set each episode's delay and noise
     cfg = EvalConfig(policy=str(eval_run["policy"]), episode_length=EVAL_LENGTH,
                                 action_delay=EVAL_DELAY, obs_noise=EVAL_NOISE)
-    env_cfg = evaluation.nominal_env_config(cfg, policy)
-    env = evaluation.LandingEnv(eval_inputs.configured(env_cfg, eval_inputs.flag_overrides(cfg, env_cfg)))
-    run = evaluation.make_rollout_fn(env, policy)
+    env_cfg = rollout.nominal_env_config(cfg, policy)
+    env = LandingEnv(inputs.configured(env_cfg, inputs.flag_overrides(cfg, env_cfg)))
+    run = rollout.make_rollout_fn(env, policy)
     n = 4 * EVAL_EPISODES
     tasks = jnp.tile(jnp.array([[0.2, 0.5]], jnp.float32), (n, 1))
     keys = jnp.stack([jax.random.PRNGKey(7)] * n)
-    domains = evaluation.draw_domains(env, tasks, keys).replace(
+    domains = rollout.draw_domains(env, tasks, keys).replace(
         action_delay=jnp.array([0, EVAL_DELAY] + [0] * (n - 2), jnp.int32),
         obs_noise=jnp.array([[0.0, 0.0], [0.0, 0.0], [0.3, 0.3]] + [[0.0, 0.0]] * (n - 3), jnp.float32))
     drone0, rec, _ = jax.tree.map(np.asarray, run(tasks, keys, domains))
@@ -244,7 +259,7 @@ def evaluated_in_process(eval_run):
     """The eval subprocess's evaluation without --video, run in-process (its programs come
     from the compilation cache), every ``run_rollout`` call recorded; then its filmed replay."""
     calls = []
-    real = evaluation.run_rollout
+    real = evaluate.run_rollout
 
     def spy(env, policy, *inputs, film=False, **kwargs):
         out = real(env, policy, *inputs, film=film, **kwargs)
@@ -255,11 +270,11 @@ def evaluated_in_process(eval_run):
                      episodes=EVAL_EPISODES, episode_length=EVAL_LENGTH, action_delay=EVAL_DELAY,
                      obs_noise=EVAL_NOISE, compile_cache=CACHE)
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(evaluation, "run_rollout", spy)
-        evaluation.evaluate(cfg, stream=io.StringIO())
+        patch.setattr(evaluate, "run_rollout", spy)
+        evaluate.evaluate(cfg, stream=io.StringIO())
         evaluated = list(calls)
         c = evaluated[0]
-        filmed = evaluation.run_filmed(dataclasses.replace(cfg, video="unused.mp4"), c["env"], c["policy"],
+        filmed = evaluate.run_filmed(dataclasses.replace(cfg, video="unused.mp4"), c["env"], c["policy"],
                                        c["inputs"], io.StringIO())
     return {"evaluated": evaluated, "filmed": filmed}
 
@@ -296,15 +311,15 @@ def test_the_filmed_episodes_replay_the_evaluated_ones(evaluated_in_process):
 def test_chunked_rollout_equals_the_whole_batch(eval_run):
     """Episodes run a few at a time (the padded last chunk included) give the same records."""
     policy = inference.load_policy(eval_run["policy"])
-    env = evaluation.LandingEnv(dataclasses.replace(evaluation.env_config_of(policy),
+    env = LandingEnv(dataclasses.replace(rollout.env_config_of(policy),
                                                     episode_length=EVAL_LENGTH))
     n = 4 * EVAL_EPISODES
     tasks = jnp.tile(jnp.array([[0.2, 0.5], [0.3, -0.7]], jnp.float32), (n // 2, 1))
     keys = jax.random.split(jax.random.PRNGKey(11), n)
-    whole = jax.tree.map(np.asarray, evaluation.make_rollout_fn(env, policy)(tasks, keys))
+    whole = jax.tree.map(np.asarray, rollout.make_rollout_fn(env, policy)(tasks, keys))
     chunk = n // 2 - 1  # leaves a padded last chunk
     progress = []
-    parts = jax.tree.map(np.asarray, evaluation.make_rollout_fn(
+    parts = jax.tree.map(np.asarray, rollout.make_rollout_fn(
         env, policy, chunk=chunk, on_chunk=lambda done, total: progress.append((done, total)))(
         tasks, keys))
     assert progress == [(chunk, n), (2 * chunk, n), (n, n)]
@@ -318,9 +333,9 @@ def test_chunk_progress_lines_estimate_the_time_left(monkeypatch):
     """The first chunk (compile included) gives no estimate; later ones extrapolate from the
     chunks after it, counting the short last chunk as a whole one (it runs padded)."""
     now = iter([100.0, 130.0, 140.0, 150.0, 160.0])  # start, then the end of each chunk
-    monkeypatch.setattr(evaluation.time, "monotonic", lambda: next(now))
+    monkeypatch.setattr(rollout.time, "monotonic", lambda: next(now))
     stream = io.StringIO()
-    progress = evaluation.ChunkProgress(stream, chunk=160)
+    progress = rollout.ChunkProgress(stream, chunk=160)
     for done in (160, 320, 480, 500):
         progress(done, 500)
     assert stream.getvalue().splitlines() == [
@@ -338,7 +353,7 @@ def test_chunk_progress_lines_estimate_the_time_left(monkeypatch):
     (["--grid", "default", "--tasks", "0.1,0"], "exclude each other"),
 ])
 def test_eval_flags_refuse_bad_values_in_one_line(killed_run, flags, message, capsys):
-    assert cli.eval_main(["--policy", str(killed_run["out"] / "policy.npz"), *flags]) == 2
+    assert eval_cli.main(["--policy", str(killed_run["out"] / "policy.npz"), *flags]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and "\n" not in err
 
@@ -353,7 +368,7 @@ def test_numpy_inference_runs_without_jax_and_equals_the_brax_policy(resumed_run
     np.save(tmp_path / "obs.npy", obs)
     script = (
         "import sys, numpy as np\n"
-        "import mjx_landing.inference as inf\n"
+        "import mjx_landing.policy.inference as inf\n"
         f"p = inf.load_policy({str(npz)!r}, expected_observation_size=8)\n"
         f"np.save({str(tmp_path / 'act.npy')!r}, p.action(np.load({str(tmp_path / 'obs.npy')!r})))\n"
         "heavy = sorted(m for m in ('jax', 'jaxlib', 'brax', 'flax', 'mujoco') if m in sys.modules)\n"
@@ -370,7 +385,7 @@ def test_numpy_inference_runs_without_jax_and_equals_the_brax_policy(resumed_run
         (learner.normalizer, learner.params.policy), deterministic=True)
     with jax.default_matmul_precision("highest"):
         brax_actions = np.asarray(brax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))[0])
-        jax_actions = np.asarray(evaluation.jax_policy(inference.load_policy(npz))(jnp.asarray(obs)))
+        jax_actions = np.asarray(jax_policy.jax_policy(inference.load_policy(npz))(jnp.asarray(obs)))
     assert numpy_actions.shape == (1000, 3)
     np.testing.assert_allclose(numpy_actions, brax_actions, atol=1e-5)
     np.testing.assert_allclose(numpy_actions, jax_actions, atol=1e-5)

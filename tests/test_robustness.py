@@ -23,15 +23,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from mjx_landing import checkpoints, cli, files, inference, ppo, runfolder, training, wrappers
-from mjx_landing import constants as C
-from mjx_landing import env as landing_env
-from mjx_landing import physics as P
-from mjx_landing.config import train_config_from_dict
-from mjx_landing.env import LandingEnv
 from assertions import assert_one_error_line
 from nan_env import DRIVER, NaNInjectingEnv, slow_checkpoints_driver
+
+from mjx_landing import constants as C
+from mjx_landing import files
+from mjx_landing.cli import train as train_cli
+from mjx_landing.policy import inference
+from mjx_landing.sim import plant as P
+from mjx_landing.task import env as landing_env
+from mjx_landing.task import wrappers
+from mjx_landing.task.env import LandingEnv
+from mjx_landing.training import checkpoints, loop, ppo, prepare, run_folder
+from mjx_landing.training.config import train_config_from_dict
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TINY = ["--preset", "smoke", "--episode-length", "5", "--num-envs", "4", "--batch-size", "4",
@@ -50,7 +54,7 @@ def tiny_train(out, *extra):
     """TINY on NaNInjectingEnv through train.py's code path, in-process: (status, out)."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)  # what training builds
-        rc = cli.train_main([*TINY, "--out", str(out), "--compile-cache", cache(), *extra])
+        rc = train_cli.main([*TINY, "--out", str(out), "--compile-cache", cache(), *extra])
     return rc, out
 
 
@@ -64,10 +68,10 @@ def newest_learner(out):
     cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
-        s = training.setup(dataclasses.replace(cfg, resume=None))
+        s = prepare.setup(dataclasses.replace(cfg, resume=None))
     step, path = checkpoints.listed(out)[-1]
-    state, _ = checkpoints.load(path, training.template(s))
-    return step, ppo.first(state.learner)
+    state, _ = checkpoints.load(path, prepare.template(s))
+    return step, ppo.first_replica(state.learner)
 
 
 def leaves_finite(tree) -> bool:
@@ -126,7 +130,7 @@ def test_training_with_nonfinite_episodes_keeps_finite_params_and_logs_the_count
     assert step == 6 * STEP
     assert leaves_finite(learner), "PPO parameters went non-finite"
     assert all(np.all(np.isfinite(a)) for a in policy_arrays(out).values())
-    rows = runfolder.read_metrics(out / "metrics.jsonl")
+    rows = run_folder.read_metrics(out / "metrics.jsonl")
     assert [r["step"] for r in rows] == [0, 3 * STEP]
     for r in rows:  # tasks 0, 3 and 6 of the 9 turn at -pi/4: their episodes break at step 2
         assert r["eval/episode_nonfinite"] == pytest.approx(3 / 9), r
@@ -211,7 +215,7 @@ def sigterm_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sigterm") / "run"
     rc, took, stdout, stderr = signalled(out, signal.SIGTERM)
     return {"out": out, "rc": rc, "took": took, "stdout": stdout, "stderr": stderr,
-            "rows": runfolder.read_metrics(out / "metrics.jsonl")}
+            "rows": run_folder.read_metrics(out / "metrics.jsonl")}
 
 
 def test_sigterm_after_the_first_update_exits_143_within_seconds(sigterm_run):
@@ -260,7 +264,7 @@ def test_resume_after_sigterm_continues_the_count_and_the_metrics(sigterm_run, r
     out = sigterm_run["out"]
     step = stopped_step(sigterm_run["stderr"])
     assert f"(step {step:,}): policy, value function, Adam state" in resumed_after_sigterm.stdout
-    rows = runfolder.read_metrics(out / "metrics.jsonl")
+    rows = run_folder.read_metrics(out / "metrics.jsonl")
     steps = [r["step"] for r in rows]
     assert steps[:len(sigterm_run["rows"])] == [r["step"] for r in sigterm_run["rows"]]  # kept as they were
     assert steps == sorted(set(steps)) and steps[-1] > step  # continued, no row twice
@@ -279,15 +283,15 @@ def test_an_interrupted_and_resumed_run_equals_the_run_uninterrupted(sigterm_run
     worst = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
                 for x, y in zip(leaves_a, leaves_b))
     assert worst <= 1e-6, worst
-    assert runfolder.read_metrics(whole / "metrics.jsonl") and [
-        r["step"] for r in runfolder.read_metrics(whole / "metrics.jsonl")
-    ] == [r["step"] for r in runfolder.read_metrics(sigterm_run["out"] / "metrics.jsonl")]
+    assert run_folder.read_metrics(whole / "metrics.jsonl") and [
+        r["step"] for r in run_folder.read_metrics(whole / "metrics.jsonl")
+    ] == [r["step"] for r in run_folder.read_metrics(sigterm_run["out"] / "metrics.jsonl")]
 
 
 # --- Checkpoints written beside the training, not in its way -----------------------------------
 def test_training_steps_go_on_while_a_checkpoint_is_written(tmp_path):
     """Each write slowed to 1.5 s: training steps end while it is under way."""
-    real_save, real_step = checkpoints.save, training.Run.step
+    real_save, real_step = checkpoints.save, loop.Trainer.step
     writes, steps = [], []
 
     def slow_save(*args):
@@ -304,7 +308,7 @@ def test_training_steps_go_on_while_a_checkpoint_is_written(tmp_path):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(checkpoints, "save", slow_save)
-        mp.setattr(training.Run, "step", timed_step)
+        mp.setattr(loop.Trainer, "step", timed_step)
         rc, out = tiny_train(tmp_path / "run", "--num-timesteps", str(LONG), "--checkpoint-every", "0.2")
     assert rc == 0 and len(writes) >= 2
     during = [sum(began < t < ended for t in steps) for began, ended in writes[:-1]]  # the last: the final one
@@ -337,8 +341,8 @@ def test_sigterm_during_a_checkpoint_write_leaves_the_newest_readable(tmp_path):
     cfg = train_config_from_dict(json.loads((out / "config.json").read_text()))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
-        s = training.setup(dataclasses.replace(cfg, resume=None))
-    _, meta, path = checkpoints.load_latest(out, training.template(s), pytest.fail)
+        s = prepare.setup(dataclasses.replace(cfg, resume=None))
+    _, meta, path = checkpoints.load_latest(out, prepare.template(s), pytest.fail)
     assert meta["step"] == stopped and path.name == f"{stopped:012d}.npz"
     no_stray_files(out)
 
@@ -347,7 +351,7 @@ def test_sigterm_during_a_checkpoint_write_leaves_the_newest_readable(tmp_path):
 def test_a_live_run_holds_its_folder(tmp_path, capsys):
     out = tmp_path / "run"
     out.mkdir()
-    with runfolder.Lock(out):  # as a live run holds it
+    with run_folder.Lock(out):  # as a live run holds it
         rc, _ = tiny_train(out, *SHORT)
     assert_one_error_line(rc, capsys.readouterr().err, f"{out} is in use by a live training run (pid {os.getpid()})")
     assert not (out / "config.json").exists()  # nothing of the live run's was touched
@@ -375,7 +379,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_one_before(three_checkpoi
     newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])  # truncated by a crash
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
-        rc = cli.train_main(["--resume", str(out), "--num-timesteps", str(7 * STEP)])
+        rc = train_cli.main(["--resume", str(out), "--num-timesteps", str(7 * STEP)])
     out_text, err = capsys.readouterr()
     assert rc == 0, err
     warnings = [line for line in err.splitlines() if line.startswith("warning: checkpoint")]
@@ -395,13 +399,13 @@ def test_a_multi_host_resume_restores_the_learner_and_draws_fresh_environments(t
     said = []
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(landing_env, "LandingEnv", NaNInjectingEnv)
-        s = training.setup(cfg)
-        saved, _ = checkpoints.load(checkpoints.listed(out)[-1][1], training.template(s))
-        fresh = training.host(s.programs.init(*training.init_keys(s)))
+        s = prepare.setup(cfg)
+        saved, _ = checkpoints.load(checkpoints.listed(out)[-1][1], prepare.template(s))
+        fresh = ppo.to_host(s.programs.init(*prepare.init_keys(s)))
         mp.setattr(jax, "process_count", lambda: 2)
-        started, book, begin = training.start(s, out, said.append)
-        state = training.host(started)  # before begin_evaluation, which donates it
-        evaluated = training.host(s.programs.begin_evaluation(started)).evaluation.policy
+        started, book, begin = prepare.start(s, out, said.append)
+        state = ppo.to_host(started)  # before begin_evaluation, which donates it
+        evaluated = ppo.to_host(s.programs.begin_evaluation(started)).evaluation.policy
     assert book.step == 6 * STEP and "environments drawn afresh (several hosts)" in said[-1]
     assert begin  # no evaluation in flight was restored: one begins before the first step
     for a, b in zip(jax.tree.leaves(state.learner), jax.tree.leaves(saved.learner), strict=True):
@@ -418,7 +422,7 @@ def test_no_usable_checkpoint_is_a_one_line_error(three_checkpoints, tmp_path, c
     for _, path in checkpoints.listed(out):
         path.write_bytes(b"not a checkpoint")
     policy_before = (out / "policy.npz").read_bytes()
-    rc = cli.train_main(["--resume", str(out)])
+    rc = train_cli.main(["--resume", str(out)])
     assert_one_error_line(rc, capsys.readouterr().err, f"--resume {out}: no usable checkpoint in")
     assert (out / "policy.npz").read_bytes() == policy_before  # nothing lost
 

@@ -47,7 +47,7 @@ def test_robust_policy_holds_every_condition_of_the_ci_suite(tmp_path):
     if not ROBUST_POLICY.exists():
         pytest.skip(f"{ROBUST_POLICY.relative_to(ROOT)} is not shipped yet (issue 15: a GPU run of "
                     "train.py --preset robust); this test runs eval.py --suite robust-ci on it")
-    from mjx_landing import suite
+    from mjx_landing.evaluation import suite
 
     out = tmp_path / "suite.json"
     proc = subprocess.run(

@@ -6,8 +6,8 @@ The figures asserted here are the ones the README states ("The stop rule")."""
 import numpy as np
 import pytest
 
-from mjx_landing import stop_rule
-from mjx_landing.config import PRESETS
+from mjx_landing.training import stop_rule
+from mjx_landing.training.config import PRESETS
 
 TARGET = PRESETS["default"].target_success  # 0.95
 EPISODES = PRESETS["default"].eval_episodes  # 96 a task

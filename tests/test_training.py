@@ -14,9 +14,14 @@ import pytest
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 
-from mjx_landing import compat, evaluation, export, inference, ppo
-from mjx_landing import env as landing_env
-from mjx_landing.config import PRESETS
+from mjx_landing import runtime
+from mjx_landing.cli import train as train_cli
+from mjx_landing.evaluation import rollout
+from mjx_landing.policy import export, inference, jax_policy
+from mjx_landing.task import env as landing_env
+from mjx_landing.task import scores
+from mjx_landing.training import ppo, prepare
+from mjx_landing.training.config import PRESETS
 
 # One xdist worker runs every module that reads the suite's smoke training run.
 pytestmark = pytest.mark.xdist_group("smoke_run")
@@ -38,13 +43,13 @@ def smoke_run(killed_run, resumed_run):
 
 
 def test_cpu_lapack_warning_only_for_large_cpu_batches_on_jax_0_10():
-    big = compat.LAPACK_SAFE_BATCH + 1
-    text = compat.cpu_lapack_warning(big, "cpu", "0.10.2")
+    big = runtime.LAPACK_SAFE_BATCH + 1
+    text = runtime.cpu_lapack_warning(big, "cpu", "0.10.2")
     assert text.startswith("warning: ") and "\n" not in text and "0.11.2" in text
-    assert compat.cpu_lapack_warning(compat.LAPACK_SAFE_BATCH, "cpu", "0.10.2") is None
-    assert compat.cpu_lapack_warning(big, "gpu", "0.10.2") is None
-    assert compat.cpu_lapack_warning(big, "cpu", "0.11.2") is None
-    assert compat.cpu_lapack_warning(big, "cpu", "0.9.2") is None
+    assert runtime.cpu_lapack_warning(runtime.LAPACK_SAFE_BATCH, "cpu", "0.10.2") is None
+    assert runtime.cpu_lapack_warning(big, "gpu", "0.10.2") is None
+    assert runtime.cpu_lapack_warning(big, "cpu", "0.11.2") is None
+    assert runtime.cpu_lapack_warning(big, "cpu", "0.9.2") is None
 
 
 def test_npz_actions_equal_brax_inference(tmp_path):
@@ -65,7 +70,7 @@ def test_npz_actions_equal_brax_inference(tmp_path):
     obs = np.asarray(jax.random.normal(jax.random.PRNGKey(3), (1000, 8)) * 2.0)
     with jax.default_matmul_precision("highest"):
         expected = np.asarray(brax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))[0])
-        from_jax = np.asarray(evaluation.jax_policy(loaded)(jnp.asarray(obs)))
+        from_jax = np.asarray(jax_policy.jax_policy(loaded)(jnp.asarray(obs)))
     np.testing.assert_allclose(loaded.action(obs), expected, atol=1e-5)
     np.testing.assert_allclose(from_jax, expected, atol=1e-5)
     np.testing.assert_allclose(loaded.offset(obs), 0.2 * expected, atol=1e-5)
@@ -114,17 +119,17 @@ def test_eval_summary_counts_a_landing_once():
     """A drone started 3 cm over the parked pad and pushed down lands within a second."""
     import math
 
-    from mjx_landing.config import EnvConfig
-    from mjx_landing.env import LandingEnv
+    from mjx_landing.task.config import EnvConfig
+    from mjx_landing.task.env import LandingEnv
 
     env = LandingEnv(EnvConfig(episode_length=12, start_radius=0.03, start_elevation=math.pi / 2,
                                start_deviation=0.0, tasks=((0.0, 0.0),)))
     down = lambda obs: jnp.array([0.0, 0.0, -1.0])
     tasks = jnp.zeros((2, 2))
-    _, records, _ = jax.jit(lambda t, k: evaluation.rollout(env, down, t, k))(
+    _, records, _ = jax.jit(lambda t, k: rollout.rollout(env, down, t, k))(
         tasks, jax.random.split(jax.random.PRNGKey(0), 2)
     )
-    (row,) = evaluation.summarise([(0.0, 0.0)], jax.tree.map(np.asarray, records), episodes=2)
+    (row,) = scores.summarise([(0.0, 0.0)], jax.tree.map(np.asarray, records), episodes=2)
     assert row["success_pct"] == 100.0
     assert 0.4 <= row["time_to_land_s"] <= 1.2  # t_land = 0.4 s plus the short descent
     assert row["touchdown_offset_m"] < 0.05
@@ -146,9 +151,9 @@ def short_run(tmp_path, name, *flags):
 
 
 def cli_main(argv):
-    from mjx_landing import cli
 
-    return cli.train_main(argv)
+
+    return train_cli.main(argv)
 
 
 def test_a_target_of_zero_stops_after_the_first_evaluation(tmp_path):
@@ -224,21 +229,21 @@ def test_an_evaluation_ends_when_its_verdicts_are_certain_not_when_the_unseen_ta
 
 
 def test_every_activation_has_its_jax_and_numpy_function():
-    from mjx_landing.config import ACTIVATIONS
+    from mjx_landing.policy.inference import ACTIVATIONS
 
-    assert set(ppo.ACTIVATIONS) == set(inference._ACTIVATIONS) == set(ACTIVATIONS)
+    assert set(jax_policy.ACTIVATIONS) == set(inference._ACTIVATIONS) == set(ACTIVATIONS)
     x = np.linspace(-3, 3, 13, dtype=np.float32)
     for name in ACTIVATIONS:
-        np.testing.assert_allclose(inference._ACTIVATIONS[name](x), np.asarray(ppo.ACTIVATIONS[name](x)),
+        np.testing.assert_allclose(inference._ACTIVATIONS[name](x), np.asarray(jax_policy.ACTIVATIONS[name](x)),
                                    rtol=1e-6, atol=1e-6, err_msg=name)
 
 
 # --- What the evaluation judges, and what it and a checkpoint cost --------------------------
 def evaluation_domains(preset: str, rows: int = 60):
     """The randomisation the evaluation episodes of ``preset`` start with (rows episodes)."""
-    from mjx_landing import training
 
-    _, _, judge = training.environments(PRESETS[preset])
+
+    _, _, judge = prepare.environments(PRESETS[preset])
     states = jax.jit(judge.reset)(jax.random.split(jax.random.PRNGKey(0), rows))
     return jax.tree.map(np.asarray, states.info["domain"])
 
@@ -260,10 +265,11 @@ def test_the_robust_preset_judges_under_its_training_conditions_the_default_unde
 def test_at_the_default_size_evaluation_rows_and_a_checkpoint_are_small():
     """From the loop state's shapes at the default preset (8 192 envs): the evaluation's
     rows are <= 3 % of the stepped batch and one checkpoint holds <= 20 MB."""
-    from mjx_landing import checkpoints, training
+    from mjx_landing.training import checkpoints
 
-    s = training.setup(PRESETS["default"])
-    template = training.template(s)
+
+    s = prepare.setup(PRESETS["default"])
+    template = prepare.template(s)
     stepped = template.env.obs.shape[1]  # (devices, N + E, 8)
     assert stepped == s.cfg.ppo.num_envs + s.num_eval_envs
     assert s.num_eval_envs / stepped <= 0.03, (s.num_eval_envs, stepped)

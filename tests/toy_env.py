@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs import base
 
-from mjx_landing.env import METRICS
+from mjx_landing.task.env import METRICS
 
 
 @dataclasses.dataclass(frozen=True)

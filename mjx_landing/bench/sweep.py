@@ -1,4 +1,5 @@
-"""Throughput benchmark: ``python -m mjx_landing.bench``.
+"""The throughput benchmark's sweep (``mjx-landing-bench``): every figure at every batch and
+device count, one JSON line each.
 
 Prints one JSON line per figure on stdout (progress and Brax's logging go to stderr):
 
@@ -9,10 +10,10 @@ Prints one JSON line per figure on stdout (progress and Brax's logging go to std
   PID, drive, reward, termination, auto-reset) stepped with random actions in a
   ``lax.scan``: physics steps/s, with control and env steps/s alongside.
 - ``env_over_raw``: env physics steps/s / raw physics steps/s at the same batch.
-- ``train``: PPO training (``training.train``) env steps/s, compiling left out, and
+- ``train``: PPO training (``training.loop.train``) env steps/s, compiling left out, and
   ``train_compile``: the seconds spent building its programs.
 - ``train_over_env``: training env steps/s / env-alone env steps/s at the same batch.
-- ``time_to_target`` (``--figures time-to-target``): ``train.py`` once per ``--seeds``
+- ``time_to_target`` (``--figures time-to-target``): ``mjx-landing-train`` once per ``--seeds``
   seed, each a subprocess as a user runs it; each seed's summary.json figures, then
   ``time_to_target_median``.
 - ``train_scaling`` (with ``--devices`` listing several counts): each count's ``train``
@@ -29,28 +30,26 @@ and library versions. Nothing here sets environment variables: XLA flags are the
 (docs/performance.md).
 """
 
-import argparse
 import datetime
 import gc
 import json
 import os
-import signal
 import statistics
 import subprocess
-import sys
 
 import jax
 
-from mjx_landing import quiet
-
-quiet.import_mjx()  # stdout is for JSON lines
-
-from mjx_landing import config as config_lib  # noqa: E402
-from mjx_landing import export, signals  # noqa: E402
-from mjx_landing.throughput import (  # noqa: E402
-    batch_sharding, bench_env, bench_raw, bench_time_to_target, bench_train, log,
+from mjx_landing import runtime
+from mjx_landing.bench.throughput import (
+    batch_sharding,
+    bench_env,
+    bench_raw,
+    bench_time_to_target,
+    bench_train,
+    log,
 )
-from mjx_landing.validation import ConfigError  # noqa: E402
+from mjx_landing.task.config import physics_steps_per_env_step, shaping_discount_of
+from mjx_landing.training.config import PRESETS, ConfigError
 
 FIGURES = ("raw", "env", "train", "time-to-target")
 UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s",
@@ -84,7 +83,7 @@ class Reporter:
         first = jax.devices()[0]
         self.common = {
             "device": {"kind": first.device_kind, "platform": first.platform},
-            "versions": export.library_versions(),
+            "versions": runtime.library_versions(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "commit": _git_commit(),
         }
@@ -113,88 +112,16 @@ class Reporter:
         return row
 
 
-# --- Driver -------------------------------------------------------------------------------------
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(
-        prog="python -m mjx_landing.bench",
-        description="Throughput of the raw MJX scene, the landing env and Brax PPO training "
-        "(one JSON line per figure on stdout).",
-    )
-    parser.add_argument("--num-envs", type=int, nargs="+", default=list(DEFAULT_NUM_ENVS),
-                        help="batch sizes (total over devices); default: %(default)s")
-    parser.add_argument("--figures", nargs="+", choices=FIGURES, default=["raw", "env", "train"],
-                        help="figures to measure; default: raw env train")
-    parser.add_argument("--steps", type=int, default=10,
-                        help="timed calls per raw/env figure, after one warm-up call; default: %(default)s")
-    parser.add_argument("--scan-length", type=int, default=10,
-                        help="env steps per jitted call in the env figure; the raw figure scans "
-                        "the same number of physics steps (x control_steps x substeps); default: %(default)s")
-    parser.add_argument("--train-timesteps", type=int, default=10_000_000,
-                        help="PPO num_timesteps (env steps) for the train figure; every epoch has at "
-                        "least one training step, so more may run; default: %(default)s")
-    parser.add_argument("--unrolls-per-update", type=int, default=1,
-                        help="k in batch_size x num_minibatches = num_envs x k; default: %(default)s")
-    parser.add_argument("--eval-episodes", type=int, default=None,
-                        help="evaluation episodes per task stepped beside training (default: the preset's)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
-                        help="time-to-target: seeds, one train.py run each; default: %(default)s")
-    parser.add_argument("--train-args", default="",
-                        help="time-to-target: further train.py flags, e.g. \"--num-envs 2048\"")
-    parser.add_argument("--cold", action="store_true",
-                        help="time-to-target: each run compiles into an empty cache of its own")
-    parser.add_argument("--keep", default=None,
-                        help="time-to-target: copy each run folder (no checkpoints; with "
-                             "train.log, its output) into KEEP/seed<N>")
-    parser.add_argument("--preset", default="default", choices=sorted(config_lib.PRESETS),
-                        help="config preset the env and PPO settings come from; default: %(default)s")
-    parser.add_argument("--devices", type=int, nargs="+", default=None,
-                        help="local device count(s) to measure, each in turn (default: all local "
-                        "devices); raw/env shard the batch over them, train passes it to "
-                        "training.train; several counts add train_scaling lines")
-    parser.add_argument("--matmul-precision", default="highest",
-                        choices=("default", "high", "highest"),
-                        help="jax.default_matmul_precision for raw/env (training uses highest); "
-                        "default: %(default)s")
-    parser.add_argument("--compile-cache", default="",
-                        help="JAX persistent compile cache for the train figure ('' = off, so that "
-                        "compile_s is a real compile); default: off")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default=None, help="also append the JSON lines to this file")
-    args = parser.parse_args(argv)
-    for name in ("steps", "scan_length", "train_timesteps", "unrolls_per_update"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be positive")
-    if any(n < 1 for n in args.num_envs):
-        parser.error("--num-envs must be positive")
-    if args.devices is None:
-        args.devices = [jax.local_device_count()]
-    if not all(1 <= n <= jax.local_device_count() for n in args.devices):
-        parser.error(f"--devices must be between 1 and {jax.local_device_count()} "
-                     f"(the {jax.default_backend()} devices visible), got {' '.join(map(str, args.devices))}")
-    if len(set(args.devices)) != len(args.devices):
-        parser.error("--devices lists a count twice")
-    return args
-
-
 def _free() -> None:
     gc.collect()
     jax.clear_caches()
-
-
-def main(argv=None) -> int:
-    args = parse_args(argv)
-    try:
-        return sweep(args)
-    except (KeyboardInterrupt, signals.StopNow):  # Ctrl-C, also inside the train figure
-        log("interrupted: the figures printed before this line stand; the one in progress is dropped")
-        return signals.exit_status(signal.SIGINT)
 
 
 def measure(figure: str, args, base_cfg, env_cfg, num_envs: int, n_dev: int, sharding) -> dict:
     """One figure at one batch and device count: its result dict (``value``, ``unit``, ...)."""
     if figure == "train":
         return {**bench_train(base_cfg, num_envs, args, n_dev), "matmul_precision": "highest"}
-    physics_per_env_step = config_lib.physics_steps_per_env_step(env_cfg)
+    physics_per_env_step = physics_steps_per_env_step(env_cfg)
     with jax.default_matmul_precision(args.matmul_precision):
         if figure == "raw":
             res = bench_raw(env_cfg, num_envs, args.steps, args.scan_length * physics_per_env_step, sharding)
@@ -220,7 +147,7 @@ def failed(report, figure: str, num_envs: int, error: BaseException | str) -> No
 def ratios(report, num_envs: int, rates: dict, figures, env_cfg) -> None:
     """The ratios of one batch's figures: env over raw, training over env."""
     if "env" in rates and "train" in rates:
-        env_sps = rates["env"] / config_lib.physics_steps_per_env_step(env_cfg)
+        env_sps = rates["env"] / physics_steps_per_env_step(env_cfg)
         report.emit("train_over_env", num_envs, rates["train"] / env_sps,
                     "ratio of env steps/s (training / env alone)", train_env_steps_per_s=rates["train"],
                     env_env_steps_per_s=env_sps,
@@ -270,8 +197,8 @@ def time_to_target(report, args) -> None:
 def sweep(args) -> int:
     """Measures every figure of ``args`` at every batch and device count, printing each
     line, then the ratios, the device scaling and the time to target."""
-    base_cfg = config_lib.PRESETS[args.preset]
-    env_cfg = config_lib.shaping_discount_of(base_cfg.env, base_cfg.ppo.discounting)
+    base_cfg = PRESETS[args.preset]
+    env_cfg = shaping_discount_of(base_cfg.env, base_cfg.ppo.discounting)
     report = Reporter(args.out, args.devices[0])
     log(f"{' / '.join(map(str, args.devices))} x {jax.devices()[0].device_kind} "
         f"({jax.default_backend()}), figures {args.figures}, num_envs {args.num_envs}")
@@ -306,7 +233,3 @@ def sweep(args) -> int:
     if "time-to-target" in args.figures:
         time_to_target(report, args)
     return 0  # a figure that failed is reported in its line; the sweep itself completed
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,4 @@
-"""The benchmark's measurements (``python -m mjx_landing.bench`` runs them): ``mjx.step``
+"""The benchmark's measurements (``mjx-landing-bench`` runs them): ``mjx.step``
 alone, the training environment, PPO training and the time to a target, each a function
 that returns its figure's value and details."""
 
@@ -19,11 +19,15 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mujoco import mjx
 
-from mjx_landing import config as config_lib
 from mjx_landing import constants as C
-from mjx_landing import env as landing_env
-from mjx_landing import files, models, ppo, runfolder, training, wrappers
-from mjx_landing import physics as P
+from mjx_landing import files
+from mjx_landing.sim import plant as P
+from mjx_landing.sim import scene
+from mjx_landing.task import env as landing_env
+from mjx_landing.task import wrappers
+from mjx_landing.task.config import physics_steps_per_env_step
+from mjx_landing.training import loop, ppo, run_folder
+from mjx_landing.training.config import num_eval_envs
 
 
 def log(text: str) -> None:
@@ -76,7 +80,7 @@ def _timing_extra(warm: tuple[float, int], times: list[float]) -> dict:
 # --- Figure 1: raw mjx.step ----------------------------------------------------------------
 def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding) -> dict:
     """Physics steps/s of ``mjx.step`` alone, rotors at hover thrust, wheels at rest."""
-    mj_model = models.load_model(env_cfg.physics_dt)
+    mj_model = scene.load_model(env_cfg.physics_dt)
     phys = P.make_physics(env_cfg.control_dt, env_cfg.physics_dt, mj_model=mj_model)
     model = phys.model
     drone = mj_model.body(C.DRONE_BODY).id
@@ -114,7 +118,7 @@ def bench_env(env_cfg, num_envs: int, steps: int, scan_length: int, sharding, se
     """Steps/s of the wrapped LandingEnv under jit with uniform random actions."""
     base_env = landing_env.LandingEnv(env_cfg)
     env = wrappers.wrap_for_training(base_env, episode_length=env_cfg.episode_length)
-    physics_per_env_step = config_lib.physics_steps_per_env_step(env_cfg)
+    physics_per_env_step = physics_steps_per_env_step(env_cfg)
 
     keys = jax.device_put(jax.random.split(jax.random.PRNGKey(seed), num_envs), sharding)
     t = time.perf_counter()
@@ -179,7 +183,7 @@ def ppo_batch(num_envs: int, preset_minibatches: int, unrolls_per_update: int) -
 
 
 def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
-    """PPO (``training.train``) training env steps/s, compiling left out, and compile time."""
+    """PPO (``training.loop.train``) training env steps/s, compiling left out, and compile time."""
     ppo_preset = base_cfg.ppo
     batch_size, minibatches = ppo_batch(num_envs, ppo_preset.num_minibatches, args.unrolls_per_update)
     with tempfile.TemporaryDirectory(prefix="mjx_landing_bench_") as run_dir:
@@ -192,7 +196,7 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
             seed=args.seed, checkpoint_every=0.0,
         )
         t = time.perf_counter()
-        result = training.train(cfg, stream=sys.stderr)
+        result = loop.train(cfg, stream=sys.stderr)
         wall = time.perf_counter() - t
     if result.stopped_by is not None:  # Ctrl-C or SIGTERM stopped the run: the figure is void
         raise KeyboardInterrupt
@@ -202,7 +206,7 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
         "value": summary["env_steps_per_s"],
         "unit": "env steps/s",
         "devices": summary["device"]["count"],
-        "physics_steps_per_s": summary["env_steps_per_s"] * config_lib.physics_steps_per_env_step(cfg.env),
+        "physics_steps_per_s": summary["env_steps_per_s"] * physics_steps_per_env_step(cfg.env),
         "compile_s": summary["compile_s"],
         "train_s": summary["train_s"],
         "compiling_calls": summary["compiling_calls"],
@@ -215,13 +219,13 @@ def bench_train(base_cfg, num_envs: int, args, devices: int) -> dict:
         "unrolls_per_update": args.unrolls_per_update,
         "hidden_sizes": list(p.hidden_sizes),
         "eval_episodes": cfg.eval_episodes,
-        "stepped_envs": num_envs + config_lib.num_eval_envs(cfg),
+        "stepped_envs": num_envs + num_eval_envs(cfg),
         "compile_cache": cfg.compile_cache or None,
     }
 
 
 def bench_time_to_target(args) -> Iterator[dict]:
-    """``train.py`` once per seed (a subprocess each, as a user runs it, ``--train-args``
+    """``mjx-landing-train`` once per seed (a subprocess each, as a user runs it, ``--train-args``
     added); yields each seed's summary.json figures as its run ends, so that a sweep cut
     short keeps the seeds it finished. ``--cold``: each run compiles into an empty cache of
     its own; otherwise they share ``--compile-cache`` (the first fills it)."""
@@ -231,7 +235,7 @@ def bench_time_to_target(args) -> Iterator[dict]:
         for seed in args.seeds:
             out = os.path.join(tmp, f"seed{seed}")
             cache = os.path.join(tmp, f"cache{seed}") if args.cold else args.compile_cache
-            cmd = [sys.executable, str(C.ROOT / "train.py"), "--seed", str(seed),
+            cmd = [sys.executable, "-m", "mjx_landing.cli.train", "--seed", str(seed),
                    "--out", out, "--compile-cache", cache, *shlex.split(args.train_args)]
             log(f"time to target, seed {seed}: {' '.join(cmd[1:])}")
             t = time.perf_counter()
@@ -242,17 +246,17 @@ def bench_time_to_target(args) -> Iterator[dict]:
                     lines.append(line)
             wall = time.perf_counter() - t
             if os.path.isdir(out):  # the log travels with the run folder (--keep)
-                files.atomic_write(os.path.join(out, runfolder.TRAIN_LOG),
+                files.atomic_write(os.path.join(out, run_folder.TRAIN_LOG),
                                    lambda f: f.write("".join(lines).encode()))
             if proc.returncode != 0:
                 yield {"seed": seed, "error": f"train.py exited {proc.returncode}"}
                 continue
-            with open(os.path.join(out, runfolder.SUMMARY)) as f:
+            with open(os.path.join(out, run_folder.SUMMARY)) as f:
                 summary = json.load(f)
             if args.keep:  # the run folder, without its checkpoints
                 keep = os.path.join(args.keep, f"seed{seed}")
                 shutil.rmtree(keep, ignore_errors=True)
-                shutil.copytree(out, keep, ignore=shutil.ignore_patterns(runfolder.CHECKPOINTS, runfolder.LOCK))
+                shutil.copytree(out, keep, ignore=shutil.ignore_patterns(run_folder.CHECKPOINTS, run_folder.LOCK))
             yield {**summary, "process_wall_s": round(wall, 2), "cold_cache": bool(args.cold)}
 
 

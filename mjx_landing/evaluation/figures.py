@@ -1,89 +1,21 @@
-"""Every plot the project draws, each PNG written atomically: the paper's Fig. 4 from run
-folders (evaluation reward and success against env steps, mean +- std over seeds), Fig. 5
-(top-view trajectories, ``eval.py --plots``), the success heatmap over a task grid
-(``eval.py --grid``) and a suite's summary (``eval.py --suite``).
-
-    python -m mjx_landing.figures runs/seed0 runs/seed1 runs/seed2 --out docs/figures/fig4_reward.png
+"""The evaluation's plots, each PNG written atomically: Fig. 5 (top-view trajectories,
+``eval.py --plots``), the success heatmap over a task grid (``eval.py --grid``) and a
+suite's summary (``eval.py --suite``). (Figures of training runs: ``training.curves``,
+``training.report``.)
 """
 
-import argparse
 import math
 import pathlib
-import sys
 
 import numpy as np
 
 from mjx_landing import constants as C
-from mjx_landing import files, runfolder
-
-REWARD_KEY = "eval/episode_reward"
-SUCCESS_KEY = "eval/episode_landed"
-
-
-def read_curve(run_dir: pathlib.Path, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """(steps, values) of ``key`` from a run's metrics.jsonl."""
-    rows = [r for r in runfolder.read_metrics(run_dir / runfolder.METRICS) if key in r]
-    return np.array([r["step"] for r in rows], dtype=float), np.array([r[key] for r in rows])
-
-
-def mean_std_on_grid(curves):
-    """Mean and std of (steps, values) curves at every step any of them was evaluated, up to
-    the shortest run's last step (curves are linearly interpolated in between): grid, mean, std.
-
-    Runs of one preset evaluate at the same steps, so there the grid is exactly those steps.
-    """
-    end = min(c[0][-1] for c in curves)
-    grid = np.unique(np.concatenate([s[s <= end] for s, _ in curves]))
-    stacked = np.stack([np.interp(grid, s, v) for s, v in curves])
-    return grid, stacked.mean(0), stacked.std(0)
-
-
-def _pyplot():
-    """matplotlib's pyplot on the Agg back-end (files only, no display); imported when a
-    plot is drawn, so that importing this module costs nothing."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: pathlib.Path, dpi: int) -> pathlib.Path:
-    """Writes ``fig`` to ``path`` as a PNG (its folder made, temporary file then rename) and
-    closes it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    files.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
-    _pyplot().close(fig)
-    return path
-
-
-def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
-    plt = _pyplot()
-    fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8))
-    panels = ((ax_r, REWARD_KEY, "episode reward", None), (ax_s, SUCCESS_KEY, "success rate", (0.0, 1.0)))
-    for ax, key, label, bounds in panels:
-        curves = [read_curve(pathlib.Path(d), key) for d in run_dirs]
-        grid, mean, std = mean_std_on_grid(curves)
-        low, high = mean - std, mean + std
-        if bounds is not None:
-            low, high = np.clip(low, *bounds), np.clip(high, *bounds)
-        ax.plot(grid / 1e6, mean, "o-", color="tab:blue", markersize=4,
-                label=f"mean of {len(curves)} seed{'s' if len(curves) > 1 else ''}")
-        ax.fill_between(grid / 1e6, low, high, color="tab:blue", alpha=0.25, label="+- std")
-        ax.set_xlabel("env steps (millions)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    ax_r.legend(loc="lower right", fontsize=8)
-    ax_r.set_title("Fig. 4: accumulated reward per episode (deterministic eval)", fontsize=9)
-    ax_s.set_title("landing success over all 9 training tasks", fontsize=9)
-    fig.tight_layout()
-    return _save(fig, out, dpi=130)
+from mjx_landing import files, runtime
 
 
 def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int, dt: float) -> list[pathlib.Path]:
     """Top-view trajectories (paper Fig. 5): the first episode of each task, one panel each."""
-    plt = _pyplot()
+    plt = runtime.pyplot()
     n = len(tasks)
     rows = math.ceil(n / 5)
     cols = math.ceil(n / rows)  # at most 5 a row, rows filled evenly (6 panels: 2 x 3)
@@ -114,7 +46,7 @@ def plot_trajectories(path: pathlib.Path, tasks, drone0, records, episodes: int,
         axes[j // cols][j % cols].axis("off")
     fig.suptitle("Top view: UGV (red, marked every 15 policy steps), drone (blue, every 5)")
     fig.tight_layout()
-    return [_save(fig, path / "trajectories.png", dpi=120)]
+    return [files.save_png(fig, path / "trajectories.png", dpi=120)]
 
 
 def draw_success_grid(fig, ax, speeds, turn_rates, success, training_box, training_tasks,
@@ -156,18 +88,18 @@ def draw_success_grid(fig, ax, speeds, turn_rates, success, training_box, traini
 def plot_grid(path: pathlib.Path, speeds, turn_rates, success, training_tasks, unseen_task,
               title: str) -> pathlib.Path:
     """Success heatmap over (turn rate, speed): success (n_speeds, n_turn_rates) in %."""
-    plt = _pyplot()
+    plt = runtime.pyplot()
     fig, ax = plt.subplots(figsize=(max(6.0, 2.5 + 0.6 * len(turn_rates)), max(4.5, 2.0 + 0.45 * len(speeds))))
     draw_success_grid(fig, ax, speeds, turn_rates, success, None, training_tasks, unseen_task, title)
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    return _save(fig, path, dpi=120)
+    return files.save_png(fig, path, dpi=120)
 
 
 def plot_suite(path: pathlib.Path, suite_name: str, results: list[dict], episodes: int,
                  training_box, training_tasks) -> pathlib.Path:
     """Mean and worst success per condition (bars), beside the task grid's heatmap."""
-    plt = _pyplot()
+    plt = runtime.pyplot()
     grid = next((r for r in results if "grid" in r), None)
     fig, axes = plt.subplots(1, 2 if grid else 1, figsize=(14 if grid else 7, 0.35 * len(results) + 2.5),
                              squeeze=False)
@@ -191,21 +123,4 @@ def plot_suite(path: pathlib.Path, suite_name: str, results: list[dict], episode
                             f"task-grid: success, {episodes} episode(s) per cell")
         axes[0][1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, frameon=False)
     fig.tight_layout()
-    return _save(fig, path, dpi=120)
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", help="run folders holding metrics.jsonl")
-    parser.add_argument("--out", default="docs/figures/fig4_reward.png", help="PNG to write")
-    args = parser.parse_args(argv)
-    missing = [r for r in args.runs if not (pathlib.Path(r) / runfolder.METRICS).is_file()]
-    if missing:
-        print(f"error: no metrics.jsonl in {', '.join(missing)}", file=sys.stderr)
-        return 2
-    print(f"wrote {fig4(args.runs, pathlib.Path(args.out))}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return files.save_png(fig, path, dpi=120)

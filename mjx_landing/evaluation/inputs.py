@@ -7,9 +7,12 @@ import math
 import numpy as np
 
 from mjx_landing import constants as C
-from mjx_landing import video
-from mjx_landing.config import EnvConfig, EvalConfig
-from mjx_landing.validation import check_ranges
+from mjx_landing.evaluation import video
+from mjx_landing.evaluation.config import EvalConfig
+from mjx_landing.task.config import EnvConfig, check_ranges
+
+SINGLE_CONDITION_FLAGS = ("start_radius", "start_elevation", "start_azimuth", "video")
+"""eval.py's flags that set one condition, which a --suite sets for each of its own."""
 
 
 class EvalInputError(ValueError):
@@ -99,6 +102,16 @@ def check_flags(cfg: EvalConfig) -> None:
         raise EvalInputError("--grid and --tasks exclude each other")
     if cfg.conditions is not None and cfg.suite is None:
         raise EvalInputError("--conditions selects conditions of a --suite: give --suite too")
+
+
+def check_suite_flags(cfg: EvalConfig) -> None:
+    """EvalInputError for single-condition flags given with --suite, which sets each
+    condition itself."""
+    given = [f for f in SINGLE_CONDITION_FLAGS if getattr(cfg, f) is not None]
+    given += [f for f in ("action_delay", "obs_noise") if getattr(cfg, f)]
+    if given:
+        flag = "--" + given[0].replace("_", "-")
+        raise EvalInputError(f"{flag} does not combine with --suite, which sets each condition itself")
 
 
 def check_video_rate(cfg: EvalConfig, env_cfg: EnvConfig) -> None:

@@ -38,10 +38,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_landing import eval_inputs, figures, files, inference, randomize
-from mjx_landing import evaluation as E
-from mjx_landing.config import EvalConfig
-from mjx_landing.env import OBSERVATION_NAMES, LandingEnv
+from mjx_landing import files
+from mjx_landing.evaluation import figures, inputs, rollout
+from mjx_landing.evaluation.config import EvalConfig
+from mjx_landing.policy import inference
+from mjx_landing.task import randomize, scores
+from mjx_landing.task.env import OBSERVATION_NAMES, LandingEnv
 
 TASK_BOX = ((0.0, 0.4), (-1.0, 1.0))  # (v m/s, w rad/s): the robust preset's task box
 
@@ -96,14 +98,13 @@ SUITES = {
 }
 
 FAILURES = ("collided", "out_of_bounds", "timed_out")
-SINGLE_CONDITION_FLAGS = ("start_radius", "start_elevation", "start_azimuth", "video")
 
 
 def select(cfg: EvalConfig) -> tuple[Suite, list[Condition]]:
     """The suite and conditions ``cfg`` names; EvalInputError (one line) if it names none."""
     suite = SUITES.get(cfg.suite)
     if suite is None:
-        raise eval_inputs.EvalInputError(f"unknown --suite {cfg.suite!r}; choose from {', '.join(SUITES)}")
+        raise inputs.EvalInputError(f"unknown --suite {cfg.suite!r}; choose from {', '.join(SUITES)}")
     if cfg.conditions is None:
         return suite, list(suite.conditions)
     by_name = {c.name: c for c in suite.conditions}
@@ -111,21 +112,12 @@ def select(cfg: EvalConfig) -> tuple[Suite, list[Condition]]:
     unknown = [n for n in names if n not in by_name]
     if unknown or not names:
         what = f"unknown --conditions name {unknown[0]!r}" if unknown else "--conditions names none"
-        raise eval_inputs.EvalInputError(f"{what}; choose from {', '.join(by_name)}")
+        raise inputs.EvalInputError(f"{what}; choose from {', '.join(by_name)}")
     return suite, [by_name[n] for n in dict.fromkeys(names)]
 
 
-def check_flags(cfg: EvalConfig) -> None:
-    """EvalInputError for single-condition flags, which a suite sets itself."""
-    given = [f for f in SINGLE_CONDITION_FLAGS if getattr(cfg, f) is not None]
-    given += [f for f in ("action_delay", "obs_noise") if getattr(cfg, f)]
-    if given:
-        flag = "--" + given[0].replace("_", "-")
-        raise eval_inputs.EvalInputError(f"{flag} does not combine with --suite, which sets each condition itself")
-
-
 def summary(rows: list[dict]) -> dict:
-    """Mean over the tasks and the worst task of each outcome (rows as E.summarise's)."""
+    """Mean over the tasks and the worst task of each outcome (rows as scores.summarise's)."""
     success = [r["success_pct"] for r in rows]
     out = {"success_mean_pct": float(np.mean(success)), "success_worst_pct": float(min(success))}
     for name in FAILURES:
@@ -160,27 +152,28 @@ def run(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     """Runs the suite ``cfg.suite`` (its ``cfg.conditions``) on ``cfg.policy``; prints the
     table, writes ``cfg.json`` and the summary PNG under ``cfg.plots``; returns the
     conditions as the JSON holds them."""
+    inputs.check_flags(cfg)
     suite, conditions = select(cfg)
-    check_flags(cfg)
+    inputs.check_suite_flags(cfg)
     episodes = cfg.episodes or suite.episodes
-    tasks = eval_inputs.parse_tasks(cfg.tasks if cfg.tasks is not None else suite.tasks)
-    speeds, turn_rates = eval_inputs.parse_grid(cfg.grid or suite.grid)
+    tasks = inputs.parse_tasks(cfg.tasks if cfg.tasks is not None else suite.tasks)
+    speeds, turn_rates = inputs.parse_grid(cfg.grid or suite.grid)
     grid_tasks = [(v, w) for v in speeds for w in turn_rates]
     policy = inference.load_policy(cfg.policy, expected_observation_size=len(OBSERVATION_NAMES))
-    trained = E.env_config_of(policy)
-    base = E.nominal_env_config(cfg, policy)
-    configs = [E.configured(base, c.overrides) for c in conditions]
+    trained = rollout.env_config_of(policy)
+    base = rollout.nominal_env_config(cfg, policy)
+    configs = [inputs.configured(base, c.overrides) for c in conditions]
     env = LandingEnv(randomize.union(configs))
 
     runs = []  # (condition, its config, its tasks)
     for condition, config in zip(conditions, configs):
         runs.append((condition, config, grid_tasks if condition.grid else tasks))
-    inputs = []
+    episode_sets = []
     for condition, config, cond_tasks in runs:
         task_arr = jnp.repeat(jnp.asarray(cond_tasks, dtype=jnp.float32), episodes, axis=0)
         keys = jax.random.split(jax.random.PRNGKey(cfg.seed), task_arr.shape[0])
-        inputs.append((task_arr, keys, E.draw_domains(env, task_arr, keys, config)))
-    task_arr, keys, domains = jax.tree.map(lambda *xs: jnp.concatenate(xs), *inputs)
+        episode_sets.append((task_arr, keys, rollout.draw_domains(env, task_arr, keys, config)))
+    task_arr, keys, domains = jax.tree.map(lambda *xs: jnp.concatenate(xs), *episode_sets)
     n = task_arr.shape[0]
 
     print(f"suite {suite.name}: {len(conditions)} condition(s) x {len(tasks)} task(s) "
@@ -190,15 +183,15 @@ def run(cfg: EvalConfig, stream=sys.stdout) -> list[dict]:
     if far > base.boundary:
         print(f"note: starts reach {far:.2f} m from the landing area, beyond this policy's "
               f"boundary of {base.boundary:g} m: such episodes begin out of bounds", file=stream)
-    _, records, _ = E.run_rollout(env, policy, task_arr, keys, domains, compile_cache=cfg.compile_cache,
-                                  stream=stream)
+    _, records, _ = rollout.run_rollout(env, policy, task_arr, keys, domains, compile_cache=cfg.compile_cache,
+                                        stream=stream)
 
     results, start = [], 0
-    for (condition, config, cond_tasks), (cond_arr, _, _) in zip(runs, inputs):
+    for (condition, config, cond_tasks), (cond_arr, _, _) in zip(runs, episode_sets):
         count = cond_arr.shape[0]
         part = jax.tree.map(lambda x: x[:, start:start + count], records)
         start += count
-        rows = E.summarise(cond_tasks, part, episodes)
+        rows = scores.summarise(cond_tasks, part, episodes)
         result = {"name": condition.name, "description": condition.description,
                   "overrides": {k: _jsonable(v) for k, v in condition.overrides.items()},
                   "tasks": rows, "summary": summary(rows)}

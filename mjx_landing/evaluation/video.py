@@ -235,7 +235,7 @@ def write(cfg, env, tasks, filmed, evaluated, stream) -> int:
     (records, qpos0) of a filmed rollout (``rollout``'s ``frames``) of the first episode of
     each of ``tasks``; ``evaluated``: the records of the whole evaluation, whose episode
     ``i * cfg.episodes`` the filmed episode ``i`` replays. Returns the number of frames."""
-    from mjx_landing import models  # brings MuJoCo: only once MUJOCO_GL is settled
+    from mjx_landing.sim import scene  # brings MuJoCo: only once MUJOCO_GL is settled
 
     records, qpos0 = filmed
     episodes, differ = [], []
@@ -260,7 +260,7 @@ def write(cfg, env, tasks, filmed, evaluated, stream) -> int:
     print(f"rendering {len(episodes)} episode(s) at {cfg.video_fps} frames/s with "
           f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}...", file=stream, flush=True)
     c = env.config
-    frames = render(path, models.load_model(c.physics_dt), env.physics.ids.drone_qpos, episodes,
+    frames = render(path, scene.load_model(c.physics_dt), env.physics.ids.drone_qpos, episodes,
                     c.control_dt, c.control_steps, cfg.video_fps, cfg.video_width, cfg.video_height)
     print(f"wrote {path} ({frames} frames, {frames / cfg.video_fps:.1f} s at {cfg.video_fps} frames/s)",
           file=stream)

@@ -2,19 +2,22 @@
 
 The file holds plain arrays -- ``obs_mean``, ``obs_std`` (the observation normaliser),
 ``layer{i}_weight`` / ``layer{i}_bias`` of the policy MLP, in order -- and ``metadata``, a
-JSON string (see ``metadata``). ``mjx_landing.inference`` reads it with numpy alone.
+JSON string (see ``metadata``). ``mjx_landing.policy.inference`` reads it with numpy alone.
 """
 
 import dataclasses
 import json
 import pathlib
-from importlib import metadata
 
 import numpy as np
 
 from mjx_landing import constants as C
-from mjx_landing import files
-from mjx_landing.inference import FORMAT  # the reader's format is the one written
+from mjx_landing import (
+    files,
+    runtime,  # TODO-LAYER
+)
+from mjx_landing.policy.inference import FORMAT  # the reader's format is the one written
+from mjx_landing.task.env import ACTION_NAMES, OBSERVATION_NAMES
 
 
 def policy_arrays(normalizer_params, policy_params) -> dict[str, np.ndarray]:
@@ -39,21 +42,9 @@ def save_policy(path, normalizer_params, policy_params, metadata: dict) -> None:
     files.atomic_write(pathlib.Path(path), lambda f: np.savez(f, **arrays))
 
 
-def library_versions() -> dict[str, str]:
-    out = {}
-    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "numpy"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
-
-
 def policy_metadata(cfg, env) -> dict:
     """What policy.npz says of itself: interfaces, network, environment, versions (``cfg``
     a TrainConfig, ``env`` the LandingEnv it trained in)."""
-    from mjx_landing.env import ACTION_NAMES, OBSERVATION_NAMES  # the env module brings MJX along
-
     return {
         "observation_names": list(OBSERVATION_NAMES),
         "observation_size": env.observation_size,
@@ -68,5 +59,5 @@ def policy_metadata(cfg, env) -> dict:
         "training_tasks": [list(t) for t in env.config.tasks],
         "unseen_task": list(C.UNSEEN_TASK),
         "env_config": dataclasses.asdict(env.config),
-        "versions": library_versions(),
+        "versions": runtime.library_versions(),
     }

@@ -1,8 +1,8 @@
 """Numpy-only policy inference for a drone's companion computer (imports no JAX).
 
-    from mjx_landing.inference import load_policy
-    policy = load_policy("policies/landing.npz")
-    offset = policy.offset(obs)  # (3,) m, for obs (8,) as documented in env.LandingEnv
+    from mjx_landing.policy.inference import load_policy, shipped_policy
+    policy = load_policy(shipped_policy())  # or load_policy("runs/latest/policy.npz")
+    offset = policy.offset(obs)  # (3,) m, for obs (8,) as documented in task.env.LandingEnv
 
 ``load_policy`` validates the file and raises ``PolicyFileError`` with a one-line reason.
 """
@@ -11,6 +11,7 @@ import json
 import pathlib
 import zipfile
 import zlib
+from importlib import resources
 
 import numpy as np
 
@@ -21,6 +22,19 @@ _ACTIVATIONS = {
     "tanh": np.tanh,
     "swish": lambda x: x / (1.0 + np.exp(-x)),
 }
+ACTIVATIONS = tuple(_ACTIVATIONS)
+"""Hidden-layer activations a policy may use (``PPOConfig.activation``); each has its numpy
+function here and its JAX function in ``jax_policy``."""
+SHIPPED = "mjx_landing.policies"
+"""The package that holds the shipped policies: the repository's top-level ``policies/``
+folder, which the build maps into the package (pyproject.toml)."""
+DEFAULT_POLICY = "landing.npz"
+"""The default preset's shipped policy (the paper's start pose and tasks)."""
+
+
+def shipped_policy(name: str = DEFAULT_POLICY) -> pathlib.Path:
+    """The path of a shipped policy file (or its evaluation record) in the package."""
+    return pathlib.Path(str(resources.files(SHIPPED).joinpath(name)))
 
 
 class PolicyFileError(ValueError):

@@ -14,7 +14,7 @@ from brax import math as bmath
 from flax import struct
 from mujoco import mjx
 
-from mjx_landing import config, drive, models, pid
+from mjx_landing.sim import drive, pid, scene
 
 TOUCH_CATEGORIES = ("inner", "outer", "chassis", "floor")
 
@@ -24,7 +24,7 @@ class Physics:
     """The batched-physics bundle: MJX model, ids, controller gains and timing."""
 
     model: mjx.Model
-    ids: models.SceneIds
+    ids: scene.SceneIds
     pid_gains: pid.PIDGains
     drive_gains: drive.DriveGains
     control_dt: float  # s, controller interval
@@ -45,21 +45,27 @@ def make_physics(
     mj_model: mujoco.MjModel | None = None,
 ) -> Physics:
     """Loads the scene with ``physics_dt`` and bundles it for ``control_step``."""
-    n_substeps = config.substeps(control_dt, physics_dt)
+    n_substeps = substeps(control_dt, physics_dt)
     if n_substeps is None:
         raise ValueError(
             f"physics_dt={physics_dt} must divide control_dt={control_dt} into whole substeps"
         )
-    mj_model = mj_model if mj_model is not None else models.load_model(physics_dt)
+    mj_model = mj_model if mj_model is not None else scene.load_model(physics_dt)
     mj_model.opt.timestep = physics_dt
     return Physics(
         model=mjx.put_model(mj_model),
-        ids=models.scene_ids(mj_model),
+        ids=scene.scene_ids(mj_model),
         pid_gains=pid_gains,
         drive_gains=drive_gains,
         control_dt=control_dt,
         n_substeps=n_substeps,
     )
+
+
+def substeps(control_dt: float, physics_dt: float) -> int | None:
+    """Physics steps per control step, or None when physics_dt does not divide control_dt."""
+    n = round(control_dt / physics_dt)
+    return n if n >= 1 and abs(n * physics_dt - control_dt) <= 1e-9 else None
 
 
 def init_controller() -> ControllerState:

@@ -1,11 +1,24 @@
-"""Loading the MJCF scene and looking up every id by name."""
+"""The MJCF scene: loading it from the package's data and looking up every id by name.
+
+The XML files live in the repository's top-level ``models/`` folder, which the build maps
+into the package as ``mjx_landing.models`` (pyproject.toml), so an installed wheel and an
+editable checkout find them the same way, through ``importlib.resources``.
+"""
 
 import dataclasses
+import pathlib
+from importlib import resources
 
 import mujoco
 import numpy as np
 
 from mjx_landing import constants as C
+
+MODELS = "mjx_landing.models"
+"""The package that holds the MJCF files."""
+SCENE = "scene.xml"  # the drone and the UGV on the floor (it includes the two below)
+DRONE = "quadrotor.xml"
+UGV = "husky.xml"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,10 +37,15 @@ class SceneIds:
     target_in_ugv: tuple[float, float, float]  # landing-target site in the chassis frame, m
 
 
+def model_path(name: str = SCENE) -> pathlib.Path:
+    """The path of the packaged MJCF file ``name`` (SCENE, DRONE or UGV)."""
+    return pathlib.Path(str(resources.files(MODELS).joinpath(name)))
+
+
 def load_model(physics_dt: float | None = None) -> mujoco.MjModel:
-    """Loads ``models/scene.xml`` with gravity ``constants.GRAVITY`` (the cascade's ``g``);
+    """Loads the scene with gravity ``constants.GRAVITY`` (the cascade's ``g``);
     ``physics_dt`` overrides its integration timestep."""
-    model = mujoco.MjModel.from_xml_path(str(C.SCENE_XML))
+    model = mujoco.MjModel.from_xml_path(str(model_path(SCENE)))
     model.opt.gravity[:] = (0.0, 0.0, -C.GRAVITY)
     if physics_dt is not None:
         model.opt.timestep = physics_dt

@@ -8,10 +8,9 @@ from brax.envs import base
 from mujoco import mjx
 
 from mjx_landing import constants as C
-from mjx_landing import physics as P
-from mjx_landing import randomize, rewards
-from mjx_landing.config import EnvConfig, shaping_discount_of
-from mjx_landing.validation import check_ranges
+from mjx_landing.sim import plant as P
+from mjx_landing.task import randomize, rewards
+from mjx_landing.task.config import EnvConfig, check_ranges, shaping_discount_of
 
 OBSERVATION_NAMES = (
     "rel_pos_x", "rel_pos_y", "rel_pos_z", "rel_vel_x", "rel_vel_y", "rel_vel_z",

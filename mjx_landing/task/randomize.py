@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjx_landing.config import EnvConfig
+from mjx_landing.task.config import EnvConfig
 
 NEVER = 2**31 - 1  # change_step of an episode without a command change
 # One key stream per drawn quantity (fold_in(key, i)), whatever else is on.

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from brax.envs import base
 from brax.envs.wrappers import training as brax_training
 
-from mjx_landing import randomize
+from mjx_landing.task import randomize
 
 PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
 

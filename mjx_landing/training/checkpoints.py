@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from mjx_landing import files
-from mjx_landing.runfolder import CHECKPOINTS, writing
+from mjx_landing.training.run_folder import CHECKPOINTS, writing
 
 FORMAT = "mjx_landing.checkpoint/2"
 KEEP = 3

@@ -2,8 +2,8 @@
 
 import jax
 
-from mjx_landing.config import TrainConfig
-from mjx_landing.validation import ConfigError, check_launch, distributed_requested, per_process_devices
+from mjx_landing.training.config import ConfigError, TrainConfig
+from mjx_landing.training.validation import check_launch, distributed_requested, per_process_devices
 
 
 def initialize(cfg: TrainConfig) -> bool:

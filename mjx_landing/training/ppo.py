@@ -37,12 +37,11 @@ from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 from flax import struct
 
-from mjx_landing import wrappers
-from mjx_landing.config import PPOConfig
+from mjx_landing.policy.jax_policy import ACTIVATIONS
+from mjx_landing.task import wrappers
+from mjx_landing.training.config import PPOConfig
 
 AXIS = wrappers.PMAP_AXIS  # the device axis: gradients and statistics are averaged over it
-ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jax.nn.tanh, "swish": jax.nn.swish}
-"""The JAX function of each of ``config.ACTIVATIONS`` (inference.py has their numpy twins)."""
 
 
 @struct.dataclass
@@ -307,12 +306,18 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
     )
 
 
-def first(tree):
+def first_replica(tree):
     """Device 0's copy of a ``pmap`` output or of its host arrays (identical on every device
     where replicated), as numpy arrays."""
     def one(x):
         return np.asarray(x.addressable_shards[0].data if isinstance(x, jax.Array) else x)[0]
     return jax.tree.map(one, tree)
+
+
+def to_host(tree):
+    """This process's share of a ``pmap``ped state, as numpy arrays (a leading device axis):
+    copies, so the next step may take the device buffers back."""
+    return jax.tree.map(lambda x: np.stack([np.asarray(s.data)[0] for s in x.addressable_shards]), tree)
 
 
 def to_devices(tree):

@@ -1,50 +1,16 @@
-"""What a run reports while it works: evaluation scores, progress lines with an ETA,
-compile time, and TensorBoard scalars."""
+"""What a run reports while it works: progress lines with an ETA, compile time, and
+TensorBoard scalars (the evaluation's scores are ``task.scores``')."""
 
 import math
 import sys
 import time
 
 import jax
-import numpy as np
 
 
 def format_duration(seconds: float) -> str:
     seconds = int(max(seconds, 0))
     return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
-
-
-def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
-    """Flat ``eval/...`` metrics of a finished evaluation from its per-task sums.
-
-    ``totals``: name -> (K,) sums over the ended episodes of each task, "episodes" their
-    count; tasks 0..K-2 are the training tasks, K-1 the unseen one. ``eval/episode_<name>``
-    are means over the training tasks' episodes (Brax's names), ``eval/task<i>/landed``
-    each training task's success over its ``eval/task<i>/episodes`` ended episodes,
-    ``eval/worst_task_landed`` the lowest of those, and ``eval/unseen/<name>`` the unseen
-    task's rates over the ``eval/unseen/episodes`` it ended (an evaluation over early, once
-    every training task's verdict is certain, may have ended few or none of them).
-    """
-    t = num_training_tasks
-    totals = {k: np.asarray(v, dtype=np.float64) for k, v in totals.items()}
-    episodes = totals.pop("episodes")  # (K,)
-    per_task = lambda name: totals[name] / np.maximum(episodes, 1)  # (K,)
-    count = max(episodes[:t].sum(), 1)
-    row = {}
-    for name, v in totals.items():
-        row[f"eval/episode_{'reward' if name == 'sum_reward' else name}"] = v[:t].sum() / count
-    landed = per_task("landed")
-    row["eval/episodes"] = episodes[:t].sum()
-    row["eval/avg_episode_length"] = totals["length"][:t].sum() / count
-    row["eval/time_to_land_s"] = totals["time_to_land"][:t].sum() / max(totals["landed"][:t].sum(), 1)
-    row.update({f"eval/task{i}/landed": landed[i] for i in range(t)})
-    row.update({f"eval/task{i}/episodes": episodes[i] for i in range(t)})
-    row["eval/tasks"] = t
-    row["eval/worst_task_landed"] = landed[:t].min()
-    row["eval/unseen/episodes"] = episodes[t]
-    for name in ("landed", "collided", "out_of_bounds", "timed_out"):
-        row[f"eval/unseen/{name}"] = per_task(name)[t]
-    return {k: float(v) for k, v in row.items()}
 
 
 class CompileClock:

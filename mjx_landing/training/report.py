@@ -7,13 +7,12 @@ evaluation, checkpoints) with the time to target marked; titled with the preset,
 batch and seed. Training writes it into the run folder as the run ends (``write_report``);
 for a run in progress, or an older folder:
 
-    python -m mjx_landing.report RUN_DIR [--out PATH]
+    mjx-landing-report RUN_DIR [--out PATH]
 
 What a folder does not record is said on the figure, never filled in: an older run has no
 per-task success or summary.json, a run in progress no summary.json yet.
 """
 
-import argparse
 import dataclasses
 import json
 import pathlib
@@ -22,8 +21,10 @@ import sys
 import numpy as np
 
 from mjx_landing import constants as C
-from mjx_landing import figures, runfolder
-from mjx_landing.config import PRESETS, shaping_discount_of
+from mjx_landing import files, runtime
+from mjx_landing.task.config import shaping_discount_of
+from mjx_landing.training import curves, run_folder
+from mjx_landing.training.config import PRESETS
 
 ENDINGS = (*C.TERMINATIONS, "timed_out")
 """How an evaluation episode ends: ``eval/episode_<name>`` is the share that ended so."""
@@ -42,7 +43,7 @@ class ReportError(Exception):
 
 
 @dataclasses.dataclass(frozen=True)
-class Run:
+class RunRecord:
     """What a run folder tells: its metrics rows and, where present, summary and config."""
 
     folder: pathlib.Path
@@ -63,31 +64,31 @@ def _read_json(path: pathlib.Path, notes: list) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-def read(run_dir) -> Run:
+def read(run_dir) -> RunRecord:
     """The run in ``run_dir``; ReportError where it has no metrics.jsonl with a row in it."""
     folder = pathlib.Path(run_dir).expanduser()
-    metrics = folder / runfolder.METRICS
+    metrics = folder / run_folder.METRICS
     if not folder.is_dir():
         raise ReportError(f"{folder} is not a folder")
     if not metrics.is_file():
-        raise ReportError(f"no {runfolder.METRICS} in {folder}: not a run folder, or its first evaluation "
+        raise ReportError(f"no {run_folder.METRICS} in {folder}: not a run folder, or its first evaluation "
                           "has not finished")
     try:
-        rows = runfolder.read_metrics(metrics)
+        rows = run_folder.read_metrics(metrics)
     except (OSError, UnicodeDecodeError) as e:
         raise ReportError(f"cannot read {metrics}: {getattr(e, 'strerror', None) or e}") from None
     if not rows:
         raise ReportError(f"{metrics} holds no evaluation yet")
     rows = sorted(rows, key=lambda r: r["step"])
     notes = []
-    summary = _read_json(folder / runfolder.SUMMARY, notes)
+    summary = _read_json(folder / run_folder.SUMMARY, notes)
     if summary is None and not notes:
         notes.append("no summary.json: a run in progress, or one from before summaries")
     elif summary is not None and (summary.get("steps") or 0) < rows[-1]["step"]:
         notes.append(f"summary.json is older than the metrics (step {summary.get('steps') or 0:,}): "
                      "a resumed run in progress")
         summary = None
-    return Run(folder, rows, summary, _read_json(folder / runfolder.CONFIG, notes), tuple(notes))
+    return RunRecord(folder, rows, summary, _read_json(folder / run_folder.CONFIG, notes), tuple(notes))
 
 
 # --- What the title says ------------------------------------------------------------------------
@@ -122,7 +123,7 @@ def preset_of(config: dict | None) -> str:
     return f"own settings ({len(differ)} differ from the nearest preset, {name})"
 
 
-def title(run: Run) -> str:
+def title(run: RunRecord) -> str:
     s, c = run.summary or {}, run.config or {}
     device = s.get("device")
     device = (f"{device.get('count', '?')} x {device.get('kind', '?')}" if isinstance(device, dict)
@@ -135,14 +136,14 @@ def title(run: Run) -> str:
     return f"{run.folder.name}: {preset_of(run.config)}, {device}, {envs} envs{batch}, seed {seed}"
 
 
-def target_of(run: Run) -> float | None:
+def target_of(run: RunRecord) -> float | None:
     for source in (run.summary, run.config):
         if source and source.get("target_success") is not None:
             return float(source["target_success"])
     return None
 
 
-def task_label(run: Run, i: int) -> str:
+def task_label(run: RunRecord, i: int) -> str:
     tasks = (run.config or {}).get("env", {}).get("tasks")
     if tasks and i < len(tasks):
         return f"task {i} ({tasks[i][0]:g}, {tasks[i][1]:+.2f})"
@@ -150,7 +151,7 @@ def task_label(run: Run, i: int) -> str:
 
 
 # --- The panels ---------------------------------------------------------------------------------
-def _step_scale(run: Run) -> tuple[float, str]:
+def _step_scale(run: RunRecord) -> tuple[float, str]:
     """The unit of the env-step axis (1, 1e3 or 1e6) and its label."""
     last = run.rows[-1]["step"]
     for unit, word in ((1e6, "millions"), (1e3, "thousands")):
@@ -159,21 +160,21 @@ def _step_scale(run: Run) -> tuple[float, str]:
     return 1.0, "env steps of the evaluated policy"
 
 
-def _series(run: Run, key: str) -> np.ndarray | None:
+def _series(run: RunRecord, key: str) -> np.ndarray | None:
     """``key`` of every row (NaN where a row lacks it); None where no row has it."""
     if not any(key in r for r in run.rows):
         return None
     return np.array([r.get(key, np.nan) for r in run.rows], dtype=float)
 
 
-def per_task_keys(run: Run) -> list[str]:
+def per_task_keys(run: RunRecord) -> list[str]:
     last, keys = run.rows[-1], []
     while f"eval/task{len(keys)}/landed" in last:
         keys.append(f"eval/task{len(keys)}/landed")
     return keys
 
 
-def draw_success(ax, run: Run, x, xlabel, unit: float) -> None:
+def draw_success(ax, run: RunRecord, x, xlabel, unit: float) -> None:
     keys = per_task_keys(run)
     last = run.rows[-1]
     worst = min(keys, key=lambda k: last[k]) if keys else None
@@ -182,9 +183,9 @@ def draw_success(ax, run: Run, x, xlabel, unit: float) -> None:
         lagging = lags and key == worst
         ax.plot(x, 100 * _series(run, key), "o-", ms=3, lw=2.2 if lagging else 1.0,
                 label=task_label(run, i) + (" (lags)" if lagging else ""), gid=key)
-    mean = _series(run, figures.SUCCESS_KEY)
+    mean = _series(run, curves.SUCCESS_KEY)
     if mean is not None:
-        ax.plot(x, 100 * mean, "k-", lw=2.5, alpha=0.35 if keys else 1.0, gid=figures.SUCCESS_KEY,
+        ax.plot(x, 100 * mean, "k-", lw=2.5, alpha=0.35 if keys else 1.0, gid=curves.SUCCESS_KEY,
                 label="mean over training tasks")
     unseen = _series(run, "eval/unseen/landed")
     if unseen is not None:
@@ -207,11 +208,11 @@ def draw_success(ax, run: Run, x, xlabel, unit: float) -> None:
     ax.legend(fontsize=7, ncol=2, loc="best")
 
 
-def draw_reward(ax, run: Run, x, xlabel) -> None:
-    total = _series(run, figures.REWARD_KEY)
+def draw_reward(ax, run: RunRecord, x, xlabel) -> None:
+    total = _series(run, curves.REWARD_KEY)
     if total is not None:
-        ax.plot(x, total, "o-", color="black", lw=2, ms=3, label="episode reward", gid=figures.REWARD_KEY)
-    prefix = figures.REWARD_KEY + "/"
+        ax.plot(x, total, "o-", color="black", lw=2, ms=3, label="episode reward", gid=curves.REWARD_KEY)
+    prefix = curves.REWARD_KEY + "/"
     terms = sorted({k for r in run.rows for k in r if k.startswith(prefix) and not k.endswith("_std")})
     for key in terms:
         ax.plot(x, _series(run, key), "-", lw=1.2, label=key[len(prefix):], gid=key)
@@ -222,7 +223,7 @@ def draw_reward(ax, run: Run, x, xlabel) -> None:
     ax.legend(fontsize=7, loc="best")
 
 
-def draw_endings(ax, run: Run, x, xlabel) -> None:
+def draw_endings(ax, run: RunRecord, x, xlabel) -> None:
     episodes = _series(run, "eval/episodes")
     scale = episodes if episodes is not None else 100.0
     shares = [(name, _series(run, f"eval/episode_{name}")) for name in ENDINGS]
@@ -266,7 +267,7 @@ def wall_parts(summary: dict) -> tuple[list, list[str]]:
     return parts, notes
 
 
-def draw_wall(ax, run: Run) -> None:
+def draw_wall(ax, run: RunRecord) -> None:
     s = run.summary
     notes = []
     if s is None:
@@ -304,9 +305,9 @@ def draw_wall(ax, run: Run) -> None:
         ax.text(0.0, 0.98, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="top", color="dimgrey")
 
 
-def figure(run: Run):
+def figure(run: RunRecord):
     """The report of ``run`` as a matplotlib figure (not saved)."""
-    plt = figures._pyplot()
+    plt = runtime.pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(14, 9), gridspec_kw={"height_ratios": (1.25, 1)})
     (ax_success, ax_reward), (ax_endings, ax_wall) = axes
     unit, xlabel = _step_scale(run)
@@ -319,8 +320,8 @@ def figure(run: Run):
     draw_wall(ax_wall, run)
     last = run.rows[-1]
     line = f"last evaluation: the policy of step {last['step']:,}"
-    if figures.SUCCESS_KEY in last:
-        line += f", success {100 * last[figures.SUCCESS_KEY]:.1f} % over the training tasks"
+    if curves.SUCCESS_KEY in last:
+        line += f", success {100 * last[curves.SUCCESS_KEY]:.1f} % over the training tasks"
     if "eval/unseen/landed" in last:
         line += f", unseen task {100 * last['eval/unseen/landed']:.1f} %"
     notes = [n for n in run.notes if not n.startswith("no summary.json")]
@@ -332,7 +333,7 @@ def figure(run: Run):
 def write(run_dir, out=None) -> pathlib.Path:
     """Draws the report of the run in ``run_dir`` into ``out`` (default RUN_DIR/report.png)."""
     run = read(run_dir)
-    return figures._save(figure(run), pathlib.Path(out) if out else run.folder / runfolder.REPORT, dpi=DPI)
+    return files.save_png(figure(run), pathlib.Path(out) if out else run.folder / run_folder.REPORT, dpi=DPI)
 
 
 def write_report(run_dir, stream=sys.stderr) -> pathlib.Path | None:
@@ -341,34 +342,6 @@ def write_report(run_dir, stream=sys.stderr) -> pathlib.Path | None:
     try:
         return write(run_dir)
     except Exception as e:  # noqa: BLE001 -- a figure must not fail a finished run
-        print(f"warning: {runfolder.REPORT} not written: {' '.join(str(e).split()) or type(e).__name__}",
+        print(f"warning: {run_folder.REPORT} not written: {' '.join(str(e).split()) or type(e).__name__}",
               file=stream, flush=True)
         return None
-
-
-def main(argv=None) -> int:
-    from mjx_landing.cli import fail, writable_output
-
-    parser = argparse.ArgumentParser(prog="python -m mjx_landing.report", description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", help="run folder holding metrics.jsonl (and summary.json, config.json)")
-    parser.add_argument("--out", default=None, help="PNG to write (default: RUN_DIR/report.png)")
-    parser.error = lambda message: sys.exit(fail(f"{message} (see {parser.prog} --help)"))
-    args = parser.parse_args(argv)
-    out = pathlib.Path(args.out or pathlib.Path(args.run_dir).expanduser() / runfolder.REPORT)
-    try:
-        run = read(args.run_dir)
-    except ReportError as e:
-        return fail(str(e))
-    why = writable_output(str(out), is_dir=False)
-    if why:
-        return fail(f"{'--out' if args.out else runfolder.REPORT}: {why}")
-    try:
-        path = figures._save(figure(run), out, dpi=DPI)
-    except OSError as e:
-        return fail(f"cannot write {out}: {e.strerror or e}")
-    print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

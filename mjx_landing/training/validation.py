@@ -1,57 +1,12 @@
-"""Validation of the configs: one-line errors for settings a run cannot start with."""
+"""Validation of a training config: one-line errors for settings a run cannot start with
+(the task's own ranges are ``task.config.check_ranges``')."""
 
 import math
 
-from mjx_landing import stop_rule
-from mjx_landing.config import (ACTIVATIONS, EVAL_CONDITIONS, EnvConfig, TrainConfig, num_eval_envs,
-                                substeps)
-
-
-def check_ranges(config: EnvConfig) -> None:
-    """Raises ValueError (one line, naming the flag) for randomisation and start-pose
-    ranges that ``randomize.draw`` cannot draw from. Pure Python: the command line checks
-    it before JAX is imported."""
-    def rng(name, value, low=-math.inf, integer=False, positive=False):
-        if value is None:
-            return
-        text = " ".join(map(str, value))
-        if (len(value) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in value)
-                or (integer and not all(float(x).is_integer() for x in value))):
-            kind = "integers" if integer else "numbers"
-            raise ValueError(f"--{name.replace('_', '-')} must be two {kind} LOW HIGH, got {text}")
-        if value[0] > value[1]:
-            raise ValueError(f"--{name.replace('_', '-')} {text}: the range's low end is above its high end")
-        if value[0] < low or (positive and value[0] <= 0):
-            bound = "positive" if positive else f">= {low:g}"
-            raise ValueError(f"--{name.replace('_', '-')} {text}: must be {bound}")
-
-    c = config
-    rng("start_radius", c.start_radius, positive=True)
-    rng("start_elevation", c.start_elevation, low=-math.pi / 2)
-    if c.start_elevation[1] > math.pi / 2:
-        raise ValueError("--start-elevation must lie within [-pi/2, pi/2] rad")
-    rng("start_azimuth", c.start_azimuth)
-    rng("action_delay", c.action_delay, low=0, integer=True)
-    rng("obs_noise_pos", c.obs_noise_pos, low=0)
-    rng("obs_noise_vel", c.obs_noise_vel, low=0)
-    rng("mass_scale", c.mass_scale, positive=True)
-    rng("thrust_scale", c.thrust_scale, positive=True)
-    rng("wheel_friction", c.wheel_friction, positive=True)
-    rng("command_change_steps", c.command_change_steps, low=0, integer=True)
-    if c.task_box is not None:
-        if len(c.task_box) != 2:
-            raise ValueError("--task-box must be V_LOW V_HIGH W_LOW W_HIGH (m/s, rad/s)")
-        rng("task_box", c.task_box[0])
-        rng("task_box", c.task_box[1])
-        if any(c.task_jitter):
-            raise ValueError("--task-box and --task-jitter exclude each other: the box replaces "
-                             "the tasks and their jitter")
-    if not (isinstance(c.command_change_prob, (int, float)) and 0.0 <= c.command_change_prob <= 1.0):
-        raise ValueError(f"--command-change-prob must lie within [0, 1], got {c.command_change_prob}")
-
-
-class ConfigError(ValueError):
-    """A configuration a run cannot start with; its message is one line for the user."""
+from mjx_landing.policy.inference import ACTIVATIONS
+from mjx_landing.sim.plant import substeps
+from mjx_landing.training import stop_rule
+from mjx_landing.training.config import EVAL_CONDITIONS, ConfigError, TrainConfig, num_eval_envs
 
 
 def distributed_requested(cfg: TrainConfig) -> bool:

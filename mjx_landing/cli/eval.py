@@ -1,0 +1,46 @@
+"""``mjx-landing-eval`` (and ``python eval.py``): evaluate an exported policy per task, or
+under a suite of conditions (``--suite``); with no ``--policy``, the shipped default one."""
+
+import dataclasses
+import sys
+
+from mjx_landing import files, runtime
+from mjx_landing.cli import parse
+from mjx_landing.evaluation.config import EvalConfig
+
+
+def main(argv=None) -> int:
+    """0 when done, 2 for a bad command line or policy file, 130 after Ctrl-C."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        if parse.given(argv, "--video"):  # MuJoCo reads MUJOCO_GL when first imported
+            from mjx_landing.evaluation import video
+
+            video.choose_gl_backend()
+        try:
+            cfg = parse.parse(EvalConfig, argv, "eval.py")
+        except ValueError as e:
+            return parse.fail(str(e))
+        for path, is_dir, flag in ((cfg.json, False, "--json"), (cfg.plots, True, "--plots"),
+                                   (cfg.video, False, "--video"),
+                                   (cfg.grid is not None and cfg.grid_out + ".json", False, "--grid-out")):
+            why = files.writable_output(path, is_dir) if path else None
+            if why:
+                return parse.fail(f"{flag}: {why}")
+        runtime.import_mjx()  # after parsing: --help and a mistyped flag need no JAX
+        from mjx_landing.evaluation import evaluate, inputs, suite
+        from mjx_landing.policy import inference
+
+        if cfg.policy is None:
+            cfg = dataclasses.replace(cfg, policy=str(inference.shipped_policy()))
+        try:
+            (suite.run if cfg.suite is not None else evaluate.evaluate)(cfg)
+        except (inference.PolicyFileError, inputs.EvalInputError) as e:
+            return parse.fail(str(e))
+    except KeyboardInterrupt:
+        return parse.interrupted("; nothing written")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

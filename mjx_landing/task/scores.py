@@ -1,0 +1,78 @@
+"""How evaluation episodes are scored, per task: the trainer's in-batch evaluation (from
+its per-task sums) and ``eval.py``'s (from its rollout's per-step records).
+
+Both count an episode by how it ended (``constants.TERMINATIONS``, or the time limit)
+and report success per task; the training tasks come first, the unseen task last.
+"""
+
+import numpy as np
+
+
+def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
+    """Flat ``eval/...`` metrics of a finished evaluation from its per-task sums.
+
+    ``totals``: name -> (K,) sums over the ended episodes of each task, "episodes" their
+    count; tasks 0..K-2 are the training tasks, K-1 the unseen one. ``eval/episode_<name>``
+    are means over the training tasks' episodes (Brax's names), ``eval/task<i>/landed``
+    each training task's success over its ``eval/task<i>/episodes`` ended episodes,
+    ``eval/worst_task_landed`` the lowest of those, and ``eval/unseen/<name>`` the unseen
+    task's rates over the ``eval/unseen/episodes`` it ended (an evaluation over early, once
+    every training task's verdict is certain, may have ended few or none of them).
+    """
+    t = num_training_tasks
+    totals = {k: np.asarray(v, dtype=np.float64) for k, v in totals.items()}
+    episodes = totals.pop("episodes")  # (K,)
+    per_task = lambda name: totals[name] / np.maximum(episodes, 1)  # (K,)
+    count = max(episodes[:t].sum(), 1)
+    row = {}
+    for name, v in totals.items():
+        row[f"eval/episode_{'reward' if name == 'sum_reward' else name}"] = v[:t].sum() / count
+    landed = per_task("landed")
+    row["eval/episodes"] = episodes[:t].sum()
+    row["eval/avg_episode_length"] = totals["length"][:t].sum() / count
+    row["eval/time_to_land_s"] = totals["time_to_land"][:t].sum() / max(totals["landed"][:t].sum(), 1)
+    row.update({f"eval/task{i}/landed": landed[i] for i in range(t)})
+    row.update({f"eval/task{i}/episodes": episodes[i] for i in range(t)})
+    row["eval/tasks"] = t
+    row["eval/worst_task_landed"] = landed[:t].min()
+    row["eval/unseen/episodes"] = episodes[t]
+    for name in ("landed", "collided", "out_of_bounds", "timed_out"):
+        row[f"eval/unseen/{name}"] = per_task(name)[t]
+    return {k: float(v) for k, v in row.items()}
+
+
+def summarise(tasks, records, episodes: int) -> list[dict]:
+    """Per-task rates and means of ``eval.py``'s episodes (``evaluation.evaluate``): from
+    its rollout's records (numpy arrays (T, B): ``active``, ``done``, the termination
+    metrics, ``time_to_land``, ``touchdown_offset``, ``reward``; ``ugv_motion`` (T, B, 2)),
+    ``episodes`` consecutive columns per task of ``tasks``."""
+    out = []
+    active = records["active"]  # (T, B)
+    ended = records["done"] > 0
+    for i, (v, w) in enumerate(tasks):
+        sl = slice(i * episodes, (i + 1) * episodes)
+        landed = records["landed"][:, sl].sum(0) > 0
+        collided = records["collided"][:, sl].sum(0) > 0
+        oob = records["out_of_bounds"][:, sl].sum(0) > 0
+        nonfinite = records["nonfinite"][:, sl].sum(0) > 0
+        timed_out = ~ended[:, sl].any(0)
+        t_land = records["time_to_land"][:, sl].sum(0)
+        offset = records["touchdown_offset"][:, sl].sum(0)
+        act = active[:, sl]
+        motion = records["ugv_motion"][:, sl]
+        mean_active = lambda x: float((x * act).sum() / max(act.sum(), 1))
+        out.append({
+            "task": [float(v), float(w)],
+            "episodes": episodes,
+            "success_pct": 100.0 * float(landed.mean()),
+            "collided_pct": 100.0 * float(collided.mean()),
+            "out_of_bounds_pct": 100.0 * float(oob.mean()),
+            "timed_out_pct": 100.0 * float(timed_out.mean()),
+            "nonfinite_pct": 100.0 * float(nonfinite.mean()),
+            "time_to_land_s": float(t_land[landed].mean()) if landed.any() else None,
+            "touchdown_offset_m": float(offset[landed].mean()) if landed.any() else None,
+            "ugv_speed_mps": mean_active(motion[..., 0]),
+            "ugv_turn_rate_radps": mean_active(motion[..., 1]),
+            "episode_reward": float(records["reward"][:, sl].sum(0).mean()),
+        })
+    return out

@@ -1,0 +1,1 @@
+"""The shipped policies and their evaluation records: package data (see mjx_landing.policy.inference.shipped_policy)."""
