@@ -37,7 +37,7 @@ def slow_checkpoints_driver(seconds: float) -> str:
     STEP") and slowed by ``seconds`` before it starts, as a slow disk would."""
     return (
         "import time\n"
-        "from mjx_landing import checkpoints\n"
+        "from mjx_landing.training import checkpoints\n"
         "real_save = checkpoints.save\n"
         "def slow_save(run_dir, step, *rest):\n"
         "    print(f'writing checkpoint {step}', flush=True)\n"

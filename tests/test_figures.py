@@ -180,6 +180,6 @@ def test_a_report_that_cannot_be_written_is_a_one_line_error(tmp_path, capsys):
 
 
 def test_report_py_without_metrics_exits_2_in_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "mjx_landing.report", str(tmp_path)], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "mjx_landing.cli.report", str(tmp_path)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert_one_error_line(proc.returncode, proc.stderr, "no metrics.jsonl in")

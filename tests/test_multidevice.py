@@ -6,7 +6,7 @@ multi-host flags are checked in-process with ``jax.distributed.initialize`` repl
 recorder (their validation, that the initialisation comes before anything starts a JAX
 backend, that a process other than 0 writes nothing); one short subprocess then calls the
 real ``jax.distributed.initialize`` (a single process on 127.0.0.1) to show that importing
-the package starts no backend. The 2-GPU speed-up (``python -m mjx_landing.bench --devices
+the package starts no backend. The 2-GPU speed-up (``mjx-landing-bench --devices
 1 2``) needs a machine with two GPUs and is not measured here.
 """
 
@@ -181,8 +181,8 @@ def test_real_initialize_runs_before_any_backend(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     script = ("import sys, jax\n"
-              "from mjx_landing import cli\n"
-              "rc = train_cli.main(sys.argv[1:])\n"
+              "from mjx_landing.cli import train\n"
+              "rc = train.main(sys.argv[1:])\n"
               "print('distributed initialized:', jax.distributed.is_initialized())\n"
               "sys.exit(rc)\n")
     proc = run_script("-c", script, "--preset", "smoke", "--coordinator", f"127.0.0.1:{port}",

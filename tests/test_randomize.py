@@ -29,7 +29,7 @@ import pytest
 from mjx_landing import constants as C
 from mjx_landing.cli import parse
 from mjx_landing.cli import train as train_cli
-from mjx_landing.evaluation import evaluate, inputs, suite
+from mjx_landing.evaluation import inputs, suite
 from mjx_landing.evaluation.config import EvalConfig
 from mjx_landing.policy import export
 from mjx_landing.sim import plant as P
@@ -470,7 +470,7 @@ def suite_run(tmp_path_factory):
             "--episode-length", "3", "--tasks", "0.2,0.5", "--grid", "0:0.2:2,0.5:0.5:1",
             "--json", str(d / "suite.json"), "--plots", str(d / "plots"), "--compile-cache", ""]
     stream = io.StringIO()
-    returned = evaluate.evaluate(parse.parse(EvalConfig, argv, "eval.py"), stream=stream)
+    returned = suite.run(parse.parse(EvalConfig, argv, "eval.py"), stream=stream)
     return {"dir": d, "stdout": stream.getvalue(), "json": json.loads((d / "suite.json").read_text()),
             "returned": returned}
 
