@@ -1,0 +1,274 @@
+"""The task-conditioned landing environment on Brax's ``Env`` API over MJX."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from brax.envs import base
+from mujoco import mjx
+
+from mjx_landing import constants as C
+from mjx_landing.sim import plant as P
+from mjx_landing.task import randomize, rewards
+from mjx_landing.task.config import EnvConfig, check_ranges, shaping_discount_of
+
+OBSERVATION_NAMES = (
+    "rel_pos_x", "rel_pos_y", "rel_pos_z", "rel_vel_x", "rel_vel_y", "rel_vel_z",
+    "cmd_speed", "cmd_turn_rate",
+)
+REL_POS = slice(0, 3)  # observation entries rel_pos_{x,y,z}
+RELATIVE = slice(0, 6)  # rel_pos and rel_vel: the state part of the observation (eq. 2)
+ACTION_NAMES = ("offset_x", "offset_y", "offset_z")
+METRICS = C.TERMINATIONS + ("timed_out", "time_to_land", "touchdown_offset")
+
+
+class LandingEnv(base.Env):
+    """Land a Crazyflie on a moving Husky; one policy for every (speed, turn rate) task.
+
+    Observation (8,), world frame, eq. 2 of the paper:
+
+    | index | name            | unit  | meaning                                       |
+    |-------|-----------------|-------|-----------------------------------------------|
+    | 0-2   | rel_pos_{x,y,z} | m     | landing-area centre minus drone position      |
+    | 3-5   | rel_vel_{x,y,z} | m/s   | landing-area velocity minus drone velocity    |
+    | 6     | cmd_speed       | m/s   | commanded UGV speed of the task               |
+    | 7     | cmd_turn_rate   | rad/s | commanded UGV turn rate of the task           |
+
+    Action (3,) in [-1, 1]: the position offset divided by ``action_limit`` (0.2 m); the
+    set-point drone position + offset is held for the policy step (10 controller steps).
+
+    The observation is what the policy sees: with ``obs_noise_pos/vel`` the relative
+    position and velocity carry Gaussian noise (``randomize.observe``), while reward,
+    termination and metrics use the true state.
+
+    Episode ends: ``landed`` (inner area touched without a break for ``landing_steps``
+    policy steps; the rotors stop), ``collided`` (floor, chassis, or the outer area without
+    the inner one), ``out_of_bounds`` (farther than ``boundary``), ``nonfinite`` (the
+    physics state broke: the reward is masked and the state rolled back). The time limit
+    is a truncation set by Brax's ``EpisodeWrapper``; ``timed_out`` only reports it.
+
+    ``state.info``: ``task`` (2,) the command now (what the drive follows and the
+    observation shows; a command change switches it), ``assigned_task`` (2,) the task the
+    episode started with (``FreshStartAutoReset`` keeps it), ``domain`` the episode's
+    ``randomize.Domain`` (start pose, latency, noise, mass, thrust, friction, command
+    change), ``action_buffer`` (K_max + 1, 3) the delay line (only with ``action_delay``),
+    the controller's integrators, contact and step counters, the shaping potential and the
+    key of the next reset. ``reset_with_task`` chooses the task, ``reset`` draws one of
+    ``config.tasks`` (or from ``config.task_box``).
+    """
+
+    def __init__(self, config: EnvConfig = EnvConfig(), physics: P.Physics | None = None,
+                 draws: EnvConfig | None = None):
+        """``draws``: the config whose ranges the episodes' randomisation is drawn from
+        (default: ``config``; its randomisations must be on in ``config``, as
+        ``randomize.nominal(config)``'s are). The state's layout follows ``config``: an
+        evaluation env whose episodes draw nominal conditions then batches with training
+        envs."""
+        check_ranges(config)
+        config = shaping_discount_of(config)
+        self.config = config
+        self._draws = config if draws is None else draws
+        self.physics = physics or P.make_physics(config.control_dt, config.physics_dt)
+        self._data0 = mjx.make_data(self.physics.model)
+        self._tasks = jnp.asarray(config.tasks, dtype=jnp.float32)  # (T, 2)
+        ids = self.physics.ids
+        # Landing-area centre with the UGV at rest at its start: the start pose's origin (3,).
+        self._start_centre = jnp.asarray(ids.target_in_ugv) + self._data0.qpos[ids.ugv_qpos : ids.ugv_qpos + 3]
+        # The lowest pose of the ranges (all of it when they have no width, as by default)
+        # and its start point, computed here once (see randomize.start_position).
+        pose0 = jnp.asarray([config.start_radius[0], config.start_elevation[0], config.start_azimuth[0]])
+        self._start0 = (pose0, randomize.start_point(self._start_centre, pose0))
+        self.nominal_wheel_friction = float(self.physics.model.pair_friction[ids.wheel_pairs[0], 0])
+        """The model's own tyre-floor friction (what ``wheel_friction`` None keeps)."""
+
+    # --- Brax Env API --------------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return len(OBSERVATION_NAMES)
+
+    @property
+    def action_size(self) -> int:
+        return len(ACTION_NAMES)
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        """Policy interval, s."""
+        return self.config.control_dt * self.config.control_steps
+
+    @property
+    def num_tasks(self) -> int:
+        return len(self.config.tasks)
+
+    def task(self, index):
+        """(speed, turn rate) (2,) of training task ``index``."""
+        return self._tasks[index]
+
+    def reset(self, rng: jax.Array) -> base.State:
+        rng, key = jax.random.split(rng)
+        if self.config.task_box is not None:
+            task = randomize.box_task(key, self.config.task_box)
+        else:
+            task = self._tasks[jax.random.randint(key, (), 0, self.num_tasks)]
+        return self.reset_with_task(rng, task)
+
+    def draw_domain(self, rng: jax.Array, task: jax.Array, config: EnvConfig | None = None):
+        """The ``randomize.Domain`` that ``reset_with_task(rng, task)`` draws (from the
+        ``draws`` config); ``config``: draw from another config's ranges instead (its
+        randomisations must be on in this env's, e.g. ``randomize.union``)."""
+        _, key = jax.random.split(rng)
+        return randomize.draw(config or self._draws, jax.random.fold_in(key, 2), task,
+                              self.nominal_wheel_friction)
+
+    def reset_with_task(self, rng: jax.Array, task: jax.Array, domain=None) -> base.State:
+        """Starts an episode of ``task`` (2,) with the randomisation drawn from ``rng``, or
+        the given ``domain`` (a ``randomize.Domain``).
+
+        Key use: ``rng`` splits into the next reset's key (``info["rng"]``) and ``key``;
+        ``key`` draws the start deviation, ``fold_in(key, 2)`` the domain.
+        """
+        task = jnp.asarray(task, dtype=jnp.float32)
+        if domain is None:
+            domain = self.draw_domain(rng, task)
+        rng, key = jax.random.split(rng)
+        start = randomize.start_position(key, self._start_centre, domain.start_pose,
+                                         self.config.start_deviation, fixed=self._start0)
+        q = self.physics.ids.drone_qpos
+        data = self._data0.replace(qpos=self._data0.qpos.at[q : q + 3].set(start))
+        true_obs = self._observation(data, task)
+        _, phi = rewards.reward_terms(
+            true_obs[RELATIVE], 0.0, 0.0, self.config.reward_k, self.config.r_dock,
+            self.config.shaping_discount, self.config.shaping_k,
+        )
+        zero = jnp.zeros(())
+        info = {
+            "task": task,
+            "assigned_task": task,
+            "domain": domain,
+            "controller": P.init_controller(),
+            "inner_contact_steps": jnp.zeros((), dtype=jnp.int32),
+            "policy_step": jnp.zeros((), dtype=jnp.int32),
+            "phi": phi,
+            "rng": rng,
+        }
+        if self.config.action_delay is not None:
+            info["action_buffer"] = jnp.zeros((self.config.action_delay[1] + 1, self.action_size))
+        metrics = {name: zero for name in METRICS}
+        metrics.update({f"reward/{name}": zero for name in ("field", "dock", "shaping")})
+        return base.State(data, self._observe(true_obs, domain, 0), zero, zero, metrics, info)
+
+    def episode_physics(self, domain) -> P.Physics:
+        """The physics of an episode with ``domain``: its mass, thrust and friction in the
+        MJX model (``randomize.episode_model``); the controller's gains stay nominal."""
+        if not randomize.changes_model(self.config):
+            return self.physics
+        model = randomize.episode_model(self.physics.model, domain, self.physics.ids, self.config)
+        return dataclasses.replace(self.physics, model=model)
+
+    def step(self, state: base.State, action: jax.Array) -> base.State:
+        return self._step(state, action, film=False)[0]
+
+    def step_filmed(self, state: base.State, action: jax.Array) -> tuple[base.State, jax.Array]:
+        """``step``, and ``qpos`` after each of its control intervals (control_steps, nq): the
+        states a video at the control rate shows (a rolled-back step repeats the one before)."""
+        return self._step(state, action, film=True)
+
+    def _step(self, state: base.State, action: jax.Array, film: bool) -> tuple[base.State, jax.Array | None]:
+        """One policy step; with ``film`` also the qpos after each control interval, else None
+        (then the traced program is ``step``'s alone)."""
+        cfg = self.config
+        info = dict(state.info)
+        domain = info["domain"]
+        if cfg.action_delay is not None:  # the policy's output joins the line; an older one acts
+            info["action_buffer"] = randomize.push(info["action_buffer"], action)
+            action = randomize.delayed(info["action_buffer"], domain.action_delay)
+        offset = jnp.clip(action, -1.0, 1.0) * cfg.action_limit
+        drone_pos, *_ = P.drone_pose(self.physics, state.pipeline_state)
+        setpoint = drone_pos + offset
+        task = info["task"]
+        if cfg.command_change_prob > 0:  # from policy step change_step on, the new command
+            task = jnp.where(info["policy_step"] >= domain.change_step, domain.change_task, task)
+        physics = self.episode_physics(domain)
+
+        def control(carry, _):
+            data, ctrl, contact_steps = carry
+            data, ctrl, touched = P.control_step(physics, data, ctrl, setpoint, task)
+            inner, outer, chassis, floor = touched
+            contact_steps = jnp.where(inner, contact_steps + 1, 0)
+            collided = floor | chassis | (outer & ~inner)
+            return (data, ctrl, contact_steps), (collided, contact_steps, data.qpos if film else None)
+
+        carry = (state.pipeline_state, state.info["controller"], state.info["inner_contact_steps"])
+        (data, ctrl, contact_steps), (collided, contact_hist, frames) = jax.lax.scan(
+            control, carry, None, length=cfg.control_steps
+        )
+        finite = P.is_finite(data)
+        true_obs = self._observation(data, task)
+        finite &= jnp.all(jnp.isfinite(true_obs))
+        if film:  # (control_steps, nq)
+            frames = jnp.where(finite, frames, state.pipeline_state.qpos)
+        # Roll a broken step back: physics, observation and controller integrators keep the
+        # last finite values (the episode ends below), so no NaN reaches PPO or the metrics.
+        # (With observation noise the kept "true" observation is the last noisy one; every
+        # quantity read from it below is masked by ``finite``.)
+        keep = lambda new, old: jnp.where(finite, new, old)
+        data = jax.tree.map(keep, data, state.pipeline_state)
+        ctrl = jax.tree.map(keep, ctrl, state.info["controller"])
+        contact_steps = keep(contact_steps, state.info["inner_contact_steps"])
+        true_obs = keep(true_obs, state.obs)
+        policy_step = state.info["policy_step"] + 1
+        obs = keep(self._observe(true_obs, domain, policy_step), state.obs)
+
+        collided = jnp.any(collided) & finite
+        landed = (jnp.max(contact_hist) >= cfg.landing_steps * cfg.control_steps) & ~collided & finite
+        rel_pos = true_obs[REL_POS]  # landing-area centre minus drone, of the (kept) state
+        distance = jnp.linalg.norm(rel_pos)
+        out_of_bounds = (distance > cfg.boundary) & ~collided & ~landed & finite
+        terminated = landed | collided | out_of_bounds | ~finite
+
+        terms, phi = rewards.reward_terms(
+            true_obs[RELATIVE], landed.astype(jnp.float32), state.info["phi"], cfg.reward_k, cfg.r_dock,
+            cfg.shaping_discount, cfg.shaping_k,
+        )
+        terms = {k: jnp.where(finite, v, 0.0) for k, v in terms.items()}
+        reward = sum(terms.values())
+
+        f32 = lambda b: b.astype(jnp.float32)
+        metrics = {
+            **state.metrics,
+            "landed": f32(landed),
+            "collided": f32(collided),
+            "out_of_bounds": f32(out_of_bounds),
+            "nonfinite": f32(~finite),
+            "timed_out": f32((policy_step >= cfg.episode_length) & ~terminated),
+            "time_to_land": f32(landed) * policy_step * self.dt,
+            "touchdown_offset": jnp.where(landed, jnp.linalg.norm(rel_pos[:2]), 0.0),
+            **{f"reward/{k}": v for k, v in terms.items()},
+        }
+        info.update({
+            "task": task,
+            "controller": ctrl,
+            "inner_contact_steps": contact_steps,
+            "policy_step": policy_step,
+            "phi": jnp.where(finite, phi, state.info["phi"]),
+        })
+        return state.replace(
+            pipeline_state=data, obs=obs, reward=reward, done=f32(terminated),
+            metrics=metrics, info=info,
+        ), frames
+
+    # --- Observation ------------------------------------------------------------------------
+    def _observation(self, data: mjx.Data, task: jax.Array) -> jax.Array:
+        """The true observation (8,) of ``data`` under command ``task``."""
+        target_pos, target_vel = P.landing_target(self.physics, data)
+        drone_pos, _, drone_vel, _ = P.drone_pose(self.physics, data)
+        return jnp.concatenate([target_pos - drone_pos, target_vel - drone_vel, task])
+
+    def _observe(self, true_obs: jax.Array, domain, step) -> jax.Array:
+        """What the policy sees at policy ``step``: ``true_obs``, noisy if configured."""
+        if self.config.obs_noise_pos is None and self.config.obs_noise_vel is None:
+            return true_obs
+        return randomize.observe(true_obs, domain, step)

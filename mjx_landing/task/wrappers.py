@@ -1,0 +1,111 @@
+"""Small Brax wrappers for the landing task.
+
+- ``BalancedTaskVmap``: vectorises the env; environment ``i`` of the global batch (across
+  devices and hosts) gets task ``i mod T``, so every task has floor(N/T) or ceil(N/T) of
+  the N environments, perturbed by the config's ``task_jitter``. With a ``task_box``
+  (``--preset robust``) every environment draws its task from the box instead.
+- ``FreshStartAutoReset``: like Brax's ``AutoResetWrapper`` but a finished episode starts
+  again from a newly drawn start pose and randomisation (``randomize.Domain``), keeping
+  its environment's task (the one it was assigned, not a command change's) -- or, with a
+  ``task_box``, drawing a new one from it.
+
+Everything lives in ``state.info``, so any trainer of the Brax Env API (``reset(rng)``,
+``step(state, action)``) under ``jit``/``vmap``/``pmap`` gets the randomisation.
+"""
+
+import jax
+import jax.numpy as jnp
+from brax.envs import base
+from brax.envs.wrappers import training as brax_training
+
+from mjx_landing.task import randomize
+
+PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
+
+
+def batch_offset(batch_size: int):
+    """Global index of this device's first environment (0 outside ``pmap``). A ``pmap``
+    over several processes numbers its devices globally, so the axis index alone places a
+    device among every process's."""
+    try:
+        device = jax.lax.axis_index(PMAP_AXIS)
+    except NameError:  # not inside pmap: a single device
+        device = 0
+    return device * batch_size
+
+
+def balanced_task_indices(batch_size: int, num_tasks: int, offset=0):
+    """Task index of each of ``batch_size`` environments: (offset + i) mod num_tasks."""
+    return (offset + jnp.arange(batch_size)) % num_tasks
+
+
+def jittered_tasks(rng: jax.Array, tasks: jax.Array, jitter) -> jax.Array:
+    """``tasks`` (N, 2) plus a uniform draw in [-jitter, +jitter] per column, one key per
+    row (``rng`` (N, key)); jitter (2,) in (m/s, rad/s)."""
+    half = jnp.asarray(jitter, dtype=tasks.dtype)  # (2,)
+    # fold_in(k, 2): a stream of its own, apart from reset_with_task's split of the same k.
+    draw = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 2), (2,), minval=-1.0))(rng)
+    return tasks + half * draw  # (N, 2)
+
+
+def episode_tasks(env, rng: jax.Array, assigned: jax.Array) -> jax.Array:
+    """The tasks (N, 2) of the episodes that start with keys ``rng`` (N, key): the
+    environments' ``assigned`` tasks (N, 2), or fresh draws from ``env.config.task_box``."""
+    box = env.config.task_box
+    if box is None:
+        return assigned
+    # fold_in(k, 3): a stream of its own, apart from reset_with_task's split and the jitter.
+    return jax.vmap(lambda k: randomize.box_task(jax.random.fold_in(k, 3), box))(rng)
+
+
+class BalancedTaskVmap(base.Wrapper):
+    """Vectorises ``LandingEnv`` over a batch of keys with tasks assigned round-robin,
+    each perturbed once by ``config.task_jitter`` (or drawn from ``config.task_box``)."""
+
+    def reset(self, rng: jax.Array) -> base.State:
+        n = rng.shape[0]
+        env = self.env.unwrapped
+        index = balanced_task_indices(n, env.num_tasks, batch_offset(n))
+        tasks = jittered_tasks(rng, env.task(index), env.config.task_jitter)  # (N, 2)
+        return jax.vmap(env.reset_with_task)(rng, episode_tasks(env, rng, tasks))
+
+    def step(self, state: base.State, action: jax.Array) -> base.State:
+        return jax.vmap(self.env.step)(state, action)
+
+
+class FreshStartAutoReset(base.Wrapper):
+    """Resets finished environments with a new random start pose and randomisation, and the
+    same assigned task (or one newly drawn from the task box)."""
+
+    def step(self, state: base.State, action: jax.Array) -> base.State:
+        if "steps" in state.info:
+            state.info["steps"] = jnp.where(state.done, 0.0, state.info["steps"])
+        state = state.replace(done=jnp.zeros_like(state.done))
+        state = self.env.step(state, action)
+
+        keys = jax.vmap(jax.random.split)(state.info["rng"])  # (N, 2, key)
+        env = self.env.unwrapped
+        tasks = episode_tasks(env, keys[:, 1], state.info["assigned_task"])  # (N, 2)
+        fresh = jax.vmap(env.reset_with_task)(keys[:, 1], tasks)
+
+        def where_done(new, old):
+            done = jnp.reshape(state.done, state.done.shape + (1,) * (old.ndim - 1))
+            return jnp.where(done, new, old)
+
+        info = dict(state.info)
+        for key in fresh.info:
+            info[key] = jax.tree.map(where_done, fresh.info[key], state.info[key])
+        info["rng"] = jnp.where(state.done[:, None], keys[:, 0], state.info["rng"])
+        return state.replace(
+            pipeline_state=jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state),
+            obs=where_done(fresh.obs, state.obs),
+            info=info,
+        )
+
+
+def wrap_for_training(env, episode_length: int):
+    """The batch the trainer steps: balanced tasks, Brax's episode bookkeeping (time limit,
+    episode metrics), fresh-start auto-reset. (Randomisation lives in the env itself.)"""
+    env = BalancedTaskVmap(env)
+    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
+    return FreshStartAutoReset(env)

@@ -1,0 +1,218 @@
+"""Training's configuration: ``PPOConfig`` and ``TrainConfig`` (a docstring per field), the
+presets, and a run folder's config.json read back.
+
+``train.py`` builds its command line from ``TrainConfig`` (tyro); presets are plain
+instances, so nothing is written twice. The task's own settings are
+``mjx_landing.task.config.EnvConfig``, nested here as ``TrainConfig.env``.
+"""
+
+import dataclasses
+import math
+
+from mjx_landing.task.config import EnvConfig, env_kwargs_from_json
+
+
+class ConfigError(ValueError):
+    """A configuration a run cannot start with; its message is one line for the user."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (Brax's loss and networks; ``mjx_landing.training.ppo``)."""
+
+    num_timesteps: int = 30_000_000
+    """Environment (policy) steps to train for."""
+    num_envs: int = 8192
+    """Parallel environments (split evenly over the devices)."""
+    unroll_length: int = 20
+    """Policy steps per environment between updates."""
+    batch_size: int = 512
+    """Trajectories of ``unroll_length`` per minibatch."""
+    num_minibatches: int = 32
+    """Minibatches per update; batch_size * num_minibatches must be a multiple of num_envs."""
+    num_updates_per_batch: int = 4
+    """Passes over each batch of experience."""
+    learning_rate: float = 3e-4
+    """Adam learning rate."""
+    entropy_cost: float = 1e-2
+    """Entropy bonus weight."""
+    discounting: float = 0.97
+    """PPO discount gamma."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clipping_epsilon: float = 0.3
+    """PPO ratio clip epsilon."""
+    reward_scaling: float = 1.0
+    """Multiplier on rewards before the loss."""
+    max_grad_norm: float | None = 1.0
+    """Global gradient-norm clip (None: no clip)."""
+    normalize_observations: bool = True
+    """Running mean/std normalisation of observations (exported with the policy)."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layers of the policy and value MLPs (the paper: 2 x 256)."""
+    activation: str = "relu"
+    """Hidden activation: one of ACTIVATIONS (relu: the paper)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run: a preset's environment and PPO settings, seed and output."""
+
+    env: EnvConfig = EnvConfig()
+    ppo: PPOConfig = PPOConfig()
+    seed: int = 0
+    """PRNG seed for networks, start poses and exploration."""
+    out: str = "runs/latest"
+    """Run folder: config.json, metrics.jsonl, policy.npz, checkpoints/."""
+    devices: int | None = None
+    """Local devices to train on, per process (default: all); the environments, and each
+    minibatch, are split evenly over the devices of every process."""
+    coordinator: str | None = None
+    """Multi-host: HOST:PORT where process 0 runs JAX's coordinator, the same on every
+    process; with --num-processes and --process-id, jax.distributed.initialize is called
+    before JAX starts."""
+    num_processes: int | None = None
+    """Multi-host: number of processes in the run (usually one per host)."""
+    process_id: int | None = None
+    """Multi-host: this process's index, 0 to num_processes - 1; only process 0 writes the
+    run folder (config.json, metrics.jsonl, policy.npz, checkpoints)."""
+    distributed: bool = False
+    """Multi-host: call jax.distributed.initialize() and let JAX detect what --coordinator,
+    --num-processes and --process-id leave unset (Slurm, Open MPI, TPU pods, or the
+    JAX_COORDINATOR_ADDRESS environment variable)."""
+    tensorboard: bool = False
+    """Also write TensorBoard event files to RUN_DIR/tensorboard (evaluation and training
+    metrics, by env step)."""
+    resume: str | None = None
+    """Run folder to continue from its last checkpoint: its config.json gives every default
+    (flags such as --num-timesteps override it); the step count continues."""
+    target_success: float | None = None
+    """Stop at the first evaluation in which every training task shows this success: its
+    landings pass the one-sided binomial test of ``mjx_landing.stop_rule`` (a task 3 points
+    under the target passes an evaluation with probability <= 5 %); the unseen task is
+    reported, never waited on. None: train all --num-timesteps."""
+    eval_episodes: int = 96
+    """Deterministic evaluation episodes per task (each training task and the unseen one),
+    stepped inside the training batch; a new evaluation starts when one ends."""
+    eval_episodes_per_row: int = 4
+    """Evaluation episodes each evaluation environment runs back to back, assigned before
+    the evaluation starts (so short episodes are not favoured): ceil(eval_episodes / this)
+    environments per task ride in the batch."""
+    eval_conditions: str = "nominal"
+    """What the evaluation's episodes draw: "nominal" (every randomisation off, the paper's
+    start pose: the paper and default presets) or "training" (the start poses, latency,
+    noise, mass, thrust, friction and command changes the run trains with). Either way the
+    tasks are the listed ones and the unseen one, and every evaluation starts from the
+    same keys, so successive evaluations compare like with like."""
+    checkpoint_every: float = 60.0
+    """Seconds of wall time between checkpoints of the whole training state (one is also
+    written when the run ends or is stopped); 0: only then."""
+    progress_seconds: float = 5.0
+    """Seconds between progress lines (steps/s, ETA, training episodes' success); 0: one
+    after every training step. Each finished evaluation prints a line too."""
+    compile_cache: str = "~/.cache/mjx_landing/jax"
+    """JAX persistent compilation cache ('' to disable)."""
+
+
+def _paper() -> TrainConfig:
+    # RLlib's batch of 4096 transitions from 27 workers: 27 envs x 8 steps x 19 minibatches
+    # = 4104 transitions per iteration, 30 SGD passes (RLlib's default), lr 5e-6 (Adam:
+    # Brax has no plain SGD), gamma 0.9, clip 0.3, 12 000 iterations.
+    return TrainConfig(
+        ppo=PPOConfig(
+            num_timesteps=12_000 * 4104, num_envs=27, unroll_length=8, batch_size=27,
+            num_minibatches=19, num_updates_per_batch=30, learning_rate=5e-6,
+            entropy_cost=0.0, discounting=0.9, gae_lambda=1.0, clipping_epsilon=0.3,
+            max_grad_norm=None,
+        ),
+        out="runs/paper", eval_episodes=3,
+    )
+
+
+def _smoke() -> TrainConfig:
+    return TrainConfig(
+        env=EnvConfig(episode_length=20),
+        ppo=PPOConfig(
+            num_timesteps=2_000, num_envs=18, unroll_length=5, batch_size=18,
+            num_minibatches=2, num_updates_per_batch=1, hidden_sizes=(32, 32),
+        ),
+        out="runs/smoke", eval_episodes=1, checkpoint_every=0.0,
+    )
+
+
+def train_config_from_dict(data: dict) -> TrainConfig:
+    """The TrainConfig a run folder's config.json holds (``dataclasses.asdict`` of one).
+
+    Raises ValueError, with a one-line message, for keys this version does not know.
+    """
+    def build(cls, values: dict, where: str):
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"{where} holds unknown setting(s) {', '.join(unknown)}")
+        return cls(**values)
+
+    data = dict(data)
+    env = env_kwargs_from_json(data.pop("env", {}))
+    ppo = dict(data.pop("ppo", {}))
+    if "hidden_sizes" in ppo:
+        ppo["hidden_sizes"] = tuple(ppo["hidden_sizes"])
+    return build(TrainConfig, {**data, "env": build(EnvConfig, env, "config.json 'env'"),
+                               "ppo": build(PPOConfig, ppo, "config.json 'ppo'")}, "config.json")
+
+
+def _default() -> TrainConfig:
+    # Why each value: README, "How the default got here".
+    return TrainConfig(
+        env=EnvConfig(shaping_k=0.1, task_jitter=(0.05, math.pi / 8)),
+        ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99),
+        target_success=0.95,
+    )
+
+
+def _robust() -> TrainConfig:
+    # Issue 15: every randomisation of randomize.py on, over the ranges a deployed policy
+    # should survive. PPO settings: the default preset's, untuned for this harder task.
+    # The start radius reaches 5 m (plus the 0.2 m deviation per axis, up to 5.35 m), so
+    # the boundary moves from 5 to 6 m: no episode may start out of bounds. The task box
+    # replaces the 9 tasks and their jitter.
+    default = _default()
+    env = dataclasses.replace(
+        default.env,
+        start_radius=(1.5, 5.0), start_elevation=(0.15, 1.2), start_azimuth=(0.0, 2 * math.pi),
+        boundary=6.0, task_jitter=(0.0, 0.0), action_delay=(0, 2),
+        obs_noise_pos=(0.0, 0.05), obs_noise_vel=(0.0, 0.05), mass_scale=(0.8, 1.2),
+        thrust_scale=(0.9, 1.1), wheel_friction=(0.5, 1.0), task_box=((0.0, 0.4), (-1.0, 1.0)),
+        command_change_prob=0.5,
+    )
+    # Judged under the conditions it trains for, and to issue 15's bar for every condition.
+    return dataclasses.replace(default, env=env, out="runs/robust", eval_conditions="training",
+                               target_success=0.9)
+
+
+PRESETS = {
+    "default": _default(),
+    "paper": _paper(),
+    "smoke": _smoke(),
+    "robust": _robust(),
+}
+"""Named starting points of ``train.py --preset``: ``default`` (a GPU from scratch),
+``paper`` (the paper's PPO settings), ``smoke`` (a CPU check in under a minute) and ``robust``
+(issue 15: every randomisation on; the default's PPO settings, untuned for it). Only
+``robust`` randomises anything beyond the default's task jitter."""
+
+
+EVAL_CONDITIONS = ("nominal", "training")
+"""``TrainConfig.eval_conditions``' choices."""
+
+
+def eval_rows_per_task(cfg: TrainConfig) -> int:
+    """Evaluation environments of each task: ``eval_episodes`` run
+    ``eval_episodes_per_row`` at a time (the last rows may run one fewer)."""
+    return -(-cfg.eval_episodes // cfg.eval_episodes_per_row)
+
+
+def num_eval_envs(cfg: TrainConfig) -> int:
+    """Evaluation environments stepped beside the training batch, over every task (the
+    training tasks and the unseen one)."""
+    return eval_rows_per_task(cfg) * (len(cfg.env.tasks) + 1)
