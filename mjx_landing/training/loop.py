@@ -32,6 +32,8 @@ from mjx_landing.training.validation import check
 
 @dataclasses.dataclass
 class TrainResult:
+    """What ``train`` returns: where the run is, what it learned and how it ended."""
+
     run_dir: pathlib.Path
     params: tuple  # (normaliser, policy, value) of the final learner
     steps: int
