@@ -9,7 +9,8 @@ written). Of each environment's ``mjx.Data`` only the integration state is store
 (``INTEGRATION_STATE``: what MuJoCo's ``mj_getState`` calls mjSTATE_INTEGRATION); every
 other field is an output that the next ``mjx.step`` computes afresh from it before reading
 it, so it is restored as zeros and the run continues as if it had not stopped -- at a
-tenth of the size (about 10 MB at 8 192 environments, where the whole state is 200 MB).
+twentieth of the size (8.1 MB at the default 8 192 environments, where the whole state is
+191 MB).
 Reading checks each leaf against a template of the state the run would start with, so a
 checkpoint of another configuration, or of an older format, is refused rather than
 misread.
