@@ -141,7 +141,7 @@ class Writer:
     ``submit`` hands over host arrays (copies: the device buffers they came from may be
     donated to the next step) and returns at once, after the write before it has ended;
     ``wait`` returns when the write in flight has ended. A write that failed raises
-    ``runfolder.RunFolderError`` (one line, naming the step of the failed write) from the
+    ``run_folder.RunFolderError`` (one line, naming the step of the failed write) from the
     next ``submit`` or ``wait``. Python joins the thread at exit, so a run ended by a
     signal still completes the write it began: each file appears whole, by rename.
     """
