@@ -112,20 +112,20 @@ class Trainer:
         return stop_rule.verdicts(report.evaluation["landed"][:t], report.evaluation_remaining[:t],
                                   self.s.landings_needed)
 
-    def evaluation_over(self, report: ppo.StepReport) -> bool:
-        """Its outcome is certain (``stop_rule.decided``; the unseen task is not waited
-        on); without a target, every evaluation episode has ended."""
-        verdicts = self.verdicts(report)
+    def evaluation_over(self, report: ppo.StepReport, verdicts) -> bool:
+        """Its outcome is certain (``stop_rule.decided`` of ``verdicts``, from
+        ``self.verdicts``; the unseen task is not waited on); without a target, every
+        evaluation episode has ended."""
         if verdicts is None:
             return int(report.evaluation_running) == 0
         return stop_rule.decided(verdicts)
 
-    def finished_evaluation(self, report: ppo.StepReport) -> bool:
-        """Scores a finished evaluation, logs it, saves its policy; True if it reached the
-        target. Then the next evaluation begins (unless the target ends the run)."""
+    def finished_evaluation(self, report: ppo.StepReport, verdicts) -> bool:
+        """Scores a finished evaluation with its ``verdicts``, logs it, saves its policy;
+        True if it reached the target. Then the next evaluation begins (unless the target
+        ends the run)."""
         ledger, cfg = self.ledger, self.s.cfg
         row = scores.evaluation_scores(report.evaluation, len(cfg.env.tasks))
-        verdicts = self.verdicts(report)
         if verdicts is not None:
             row.update({f"eval/task{i}/verdict": float(v) for i, v in enumerate(verdicts)})
             row["eval/tasks_passed"] = float(np.sum(verdicts == stop_rule.PASS))
@@ -164,7 +164,8 @@ def loop(trainer: Trainer, stop: stop_request.StopRequest) -> int | None:
                 ledger.eval_began_s = trainer.report.elapsed() - trainer.train_s
             first = False
         trainer.report.training(ledger.step, report.episodes, report.losses)
-        if trainer.evaluation_over(report) and trainer.finished_evaluation(report):
+        verdicts = trainer.verdicts(report)
+        if trainer.evaluation_over(report, verdicts) and trainer.finished_evaluation(report, verdicts):
             return None
         if bool(report.stop) or (stop.requested and jax.process_count() == 1):
             return stop.signum if stop.signum is not None else int(signal.SIGTERM)
