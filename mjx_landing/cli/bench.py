@@ -13,7 +13,7 @@ from mjx_landing.cli import parse
 from mjx_landing.training import stop_request
 from mjx_landing.training.config import PRESETS, num_eval_envs
 
-CPU_SAFE_FLAGS = "--num-envs 128 --eval-episodes 4"
+CPU_SAFE_FLAGS = "--num-envs 96 --eval-episodes 4"
 """Flags whose batch per device stays within runtime.LAPACK_SAFE_BATCH, the train figure's
 evaluation environments included."""
 

@@ -249,7 +249,8 @@ def finish(trainer: Trainer, started: float, stopped_by: int | None) -> dict:
     return result
 
 
-CPU_SAFE_FLAGS = "--num-envs 48 --batch-size 48 --num-minibatches 4 --eval-episodes 36"
+CPU_SAFE_FLAGS = ("--num-envs 48 --batch-size 48 --num-minibatches 4 --eval-episodes 36 "
+                  "--eval-episodes-per-row 4")
 """Flags that keep the default preset's training and evaluation batch within
 runtime.LAPACK_SAFE_BATCH on one device (48 + 9 rows x 10 tasks = 138 environments), with
 enough evaluation episodes for its --target-success, and a training step of 3 840 env steps
