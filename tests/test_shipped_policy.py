@@ -5,10 +5,9 @@ at least 90 % success on each of the 9 training tasks and on the unseen one (0.2
 0.5 rad/s); the same in the default preset's air near the deck (ground effect, rotor drag,
 motor lag), which the policy was not trained with.
 
-``policies/landing_robust.npz`` (``--preset robust``; trained on a GPU, not
-shipped yet): ``eval.py --suite robust-ci`` -- every condition of the robust suite on 3
-tasks, 8 episodes each, and a 3 x 3 task grid -- at least 80 % mean success in each
-condition. Skipped while the file is absent.
+``policies/landing_robust.npz`` (``--preset robust``, trained on one H100):
+``eval.py --suite robust-ci`` -- every condition of the robust suite on 3 tasks, 8 episodes
+each, and a 3 x 3 task grid -- at least 80 % mean success in each condition.
 """
 
 import json
@@ -51,9 +50,6 @@ def test_shipped_policy_lands_in_every_task(air, tmp_path):
 
 @pytest.mark.xdist_group("shipped_policy")
 def test_robust_policy_holds_every_condition_of_the_ci_suite(tmp_path):
-    if not ROBUST_POLICY.exists():
-        pytest.skip(f"{ROBUST_POLICY.relative_to(ROOT)} is not shipped yet (a GPU run of "
-                    "train.py --preset robust); this test runs eval.py --suite robust-ci on it")
     from mjx_landing.evaluation import suite
 
     out = tmp_path / "suite.json"

@@ -127,6 +127,37 @@ def test_eval_summary_counts_a_landing_once():
     assert row["touchdown_offset_m"] < 0.05
 
 
+def test_the_rollout_stops_once_its_episodes_ended_and_records_what_a_full_one_does():
+    """Episodes that land within a second of a 60-step episode: the rollout steps one
+    20-step segment (and one step for the frozen state), not 60, and its records equal
+    those of the rollout that steps all 60."""
+    import math
+
+    from mjx_landing.task.config import EnvConfig
+    from mjx_landing.task.env import LandingEnv
+
+    env = LandingEnv(EnvConfig(episode_length=60, start_radius=0.03, start_elevation=math.pi / 2,
+                               start_deviation=0.0, tasks=((0.0, 0.0),)))
+    calls = {True: 0, False: 0}
+
+    def down(stop):
+        def act(obs):
+            jax.debug.callback(lambda: calls.__setitem__(stop, calls[stop] + 1))
+            return jnp.array([0.0, 0.0, -1.0])
+        return act
+
+    tasks, keys = jnp.zeros((2, 2)), jax.random.split(jax.random.PRNGKey(1), 2)
+    runs = {stop: jax.tree.map(np.asarray, jax.jit(
+        lambda t, k, stop=stop: rollout.rollout(env, down(stop), t, k, stop_when_ended=stop))(tasks, keys))
+        for stop in (True, False)}
+    assert calls[True] * 2 < calls[False]  # 21 policy steps against 61 (per episode or per batch)
+    _, records, _ = runs[True]
+    assert records["drone"].shape[0] == 60 and records["done"][-1].min() > 0  # every episode ended
+    flat = [jax.tree_util.tree_flatten_with_path(r) for r in runs.values()]
+    for (path, early), (_, full) in zip(flat[0][0], flat[1][0]):
+        np.testing.assert_array_equal(early, full, err_msg=jax.tree_util.keystr(path))
+
+
 # --- The stop at a target, and evaluations that end with their episodes ----------------------
 # With --boundary 1 every episode, started 3 m away, is out of bounds at its first policy
 # step: each evaluation ends within the training step it began in (10 policy steps).

@@ -1,5 +1,6 @@
 """Evaluation episodes in one batch: an exported policy's deterministic rollout, each
-episode run to its end and then frozen, with its per-step records.
+episode run to its end and then frozen, with its per-step records; the batch stops
+stepping once every episode has ended.
 
 The episodes run under nominal conditions -- the policy's own environment config with
 every randomisation off and the paper's start pose (``randomize.nominal``) -- unless a
@@ -33,60 +34,100 @@ def env_config_of(policy: inference.NumpyPolicy) -> EnvConfig:
     return EnvConfig(**env_kwargs_from_json({k: v for k, v in stored.items() if k in fields}))
 
 
-def rollout(env: LandingEnv, act, tasks, keys, domains=None, film: bool = False):
+SEGMENT_STEPS = 20
+"""Policy steps run between two checks of whether every episode of the batch has ended
+(4 s of flight): the rollout stops at the first check that finds them all ended."""
+
+
+def segment_steps(episode_length: int) -> int:
+    """The largest divisor of ``episode_length`` up to ``SEGMENT_STEPS``: the rollout's
+    segments tile the episode exactly."""
+    return max(d for d in range(1, min(SEGMENT_STEPS, episode_length) + 1) if episode_length % d == 0)
+
+
+def rollout(env: LandingEnv, act, tasks, keys, domains=None, film: bool = False,
+            stop_when_ended: bool = True):
     """Runs one episode per (task, key) to its end; returns (drone0, records, qpos0).
 
     tasks (B, 2), keys (B, key); ``domains``: a batched ``randomize.Domain`` (B, ...) to
     run the episodes with, or None: each drawn by ``env.reset_with_task`` from the key.
-    Records have a leading time axis (T, B, ...): ``policy_action`` is what the policy
-    computed from its (possibly noisy) observation, ``action`` what was applied (the
-    delay line's output), ``command`` the UGV's command; only with ``film``, ``frames``
-    (T, B, control_steps, nq): the full state after every control interval of each policy
-    step (``env.step_filmed``), what a video shows. drone0 (B, 3) and qpos0 (B, nq) are
-    the start states.
+    Records have a leading time axis (T, B, ...), T the episode length: ``policy_action``
+    is what the policy computed from its (possibly noisy) observation, ``action`` what was
+    applied (the delay line's output), ``command`` the UGV's command; only with ``film``,
+    ``frames`` (T, B, control_steps, nq): the full state after every control interval of
+    each policy step (``env.step_filmed``), what a video shows. drone0 (B, 3) and qpos0
+    (B, nq) are the start states.
+
+    An ended episode is frozen: each later step records its last state again. The batch is
+    stepped in segments of ``segment_steps`` policy steps and stops once every episode has
+    ended; the steps it skips would all have recorded that frozen state, so their records
+    are filled with it: the result is the full-length rollout's, at the cost of the
+    episodes' own lengths. ``stop_when_ended=False`` steps all T steps (what
+    ``tests/test_training.py`` compares the early stop with).
     """
-    def one(task, key, domain):
-        state = env.reset_with_task(key, task, domain)
+    def reset(task, key, domain):
+        return env.reset_with_task(key, task, domain)
 
-        def step(carry, _):
-            state, done = carry
-            computed = act(state.obs)
-            nxt, frames = env.step_filmed(state, computed) if film else (env.step(state, computed), None)
-            action = computed
-            if "action_buffer" in nxt.info:
-                action = randomize.delayed(nxt.info["action_buffer"], nxt.info["domain"].action_delay)
-            nxt = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, nxt)
-            data = nxt.pipeline_state
-            drone, *_ = P.drone_pose(env.physics, data)
-            ugv, *_ = P.ugv_pose(env.physics, data)
-            record = {
-                "active": ~done,
-                "drone": drone,
-                "ugv": ugv,
-                "ugv_motion": P.ugv_motion(env.physics, data),
-                "done": nxt.done,
-                # Counted on the ending step only: a finished episode stays frozen.
-                **{k: jnp.where(done, 0.0, nxt.metrics[k])
-                   for k in (*(e.name for e in endings.terminations()), *EPISODE_METRICS)},
-                "reward": jnp.where(done, 0.0, nxt.reward),
-                **{k: jnp.where(done, 0.0, v) for k, v in nxt.metrics.items() if k.startswith("reward/")},
-                "policy_action": computed,
-                "action": action,
-                "command": nxt.info["task"],
-            }
-            if film:
-                record["frames"] = frames
-            return (nxt, done | (nxt.done > 0)), record
-
-        drone0, *_ = P.drone_pose(env.physics, state.pipeline_state)
-        _, records = jax.lax.scan(step, (state, jnp.array(False)), None, length=env.config.episode_length)
-        return drone0, records, state.pipeline_state.qpos
+    def step(carry, _):
+        state, done = carry
+        computed = act(state.obs)
+        nxt, frames = env.step_filmed(state, computed) if film else (env.step(state, computed), None)
+        action = computed
+        if "action_buffer" in nxt.info:
+            action = randomize.delayed(nxt.info["action_buffer"], nxt.info["domain"].action_delay)
+        nxt = jax.tree.map(lambda a, b: jnp.where(done, a, b), state, nxt)
+        data = nxt.pipeline_state
+        drone, *_ = P.drone_pose(env.physics, data)
+        ugv, *_ = P.ugv_pose(env.physics, data)
+        record = {
+            "active": ~done,
+            "drone": drone,
+            "ugv": ugv,
+            "ugv_motion": P.ugv_motion(env.physics, data),
+            "done": nxt.done,
+            # Counted on the ending step only: a finished episode stays frozen.
+            **{k: jnp.where(done, 0.0, nxt.metrics[k])
+               for k in (*(e.name for e in endings.terminations()), *EPISODE_METRICS)},
+            "reward": jnp.where(done, 0.0, nxt.reward),
+            **{k: jnp.where(done, 0.0, v) for k, v in nxt.metrics.items() if k.startswith("reward/")},
+            "policy_action": computed,
+            "action": action,
+            "command": nxt.info["task"],
+        }
+        if film:
+            record["frames"] = frames
+        return (nxt, done | (nxt.done > 0)), record
 
     if domains is None:
-        drone0, records, qpos0 = jax.vmap(lambda t, k: one(t, k, None))(tasks, keys)
+        states = jax.vmap(lambda t, k: reset(t, k, None))(tasks, keys)
     else:
-        drone0, records, qpos0 = jax.vmap(one)(tasks, keys, domains)
-    return drone0, jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records), qpos0
+        states = jax.vmap(reset)(tasks, keys, domains)
+    drone0 = jax.vmap(lambda d: P.drone_pose(env.physics, d)[0])(states.pipeline_state)  # (B, 3)
+    length = env.config.episode_length
+    seg = segment_steps(length)
+    time_major = lambda tree: jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)
+    run_segment = jax.vmap(lambda carry: jax.lax.scan(step, carry, None, length=seg))
+    carry0 = (states, jnp.zeros(tasks.shape[0], bool))
+    shapes = jax.eval_shape(lambda c: time_major(run_segment(c)[1]), carry0)  # (seg, B, ...)
+    records0 = jax.tree.map(lambda x: jnp.zeros((length, *x.shape[1:]), x.dtype), shapes)  # (T, B, ...)
+
+    def more(loop):
+        i, (_, done), _ = loop
+        return (i * seg < length) & ~(stop_when_ended & jnp.all(done))
+
+    def segment(loop):
+        i, carry, records = loop
+        carry, part = run_segment(carry)
+        records = jax.tree.map(lambda r, p: jax.lax.dynamic_update_slice_in_dim(r, p, i * seg, axis=0),
+                               records, time_major(part))
+        return i + 1, carry, records
+
+    i, carry, records = jax.lax.while_loop(more, segment, (0, carry0, records0))
+    _, frozen = jax.vmap(lambda c: step(c, None))(carry)  # (B, ...): what every skipped step records
+    skipped = jnp.arange(length) >= i * seg  # (T,)
+    records = jax.tree.map(
+        lambda r, f: jnp.where(skipped.reshape((length,) + (1,) * (r.ndim - 1)), f[None], r), records, frozen)
+    return drone0, records, states.pipeline_state.qpos
 
 
 def draw_domains(env: LandingEnv, tasks, keys, config: EnvConfig | None = None):
