@@ -45,29 +45,10 @@ def segment_steps(episode_length: int) -> int:
     return max(d for d in range(1, min(SEGMENT_STEPS, episode_length) + 1) if episode_length % d == 0)
 
 
-def rollout(env: LandingEnv, act, tasks, keys, domains=None, film: bool = False,
-            stop_when_ended: bool = True):
-    """Runs one episode per (task, key) to its end; returns (drone0, records, qpos0).
-
-    tasks (B, 2), keys (B, key); ``domains``: a batched ``randomize.Domain`` (B, ...) to
-    run the episodes with, or None: each drawn by ``env.reset_with_task`` from the key.
-    Records have a leading time axis (T, B, ...), T the episode length: ``policy_action``
-    is what the policy computed from its (possibly noisy) observation, ``action`` what was
-    applied (the delay line's output), ``command`` the UGV's command; only with ``film``,
-    ``frames`` (T, B, control_steps, nq): the full state after every control interval of
-    each policy step (``env.step_filmed``), what a video shows. drone0 (B, 3) and qpos0
-    (B, nq) are the start states.
-
-    An ended episode is frozen: each later step records its last state again. The batch is
-    stepped in segments of ``segment_steps`` policy steps and stops once every episode has
-    ended; the steps it skips would all have recorded that frozen state, so their records
-    are filled with it: the result is the full-length rollout's, at the cost of the
-    episodes' own lengths. ``stop_when_ended=False`` steps all T steps (what
-    ``tests/test_training.py`` compares the early stop with).
-    """
-    def reset(task, key, domain):
-        return env.reset_with_task(key, task, domain)
-
+def episode_step(env: LandingEnv, act, film: bool = False):
+    """One policy step of one episode, for ``lax.scan``: (state, done) -> ((state, done),
+    record). An ended episode (done) keeps its state, and its record repeats it with its
+    ending and reward entries zeroed."""
     def step(carry, _):
         state, done = carry
         computed = act(state.obs)
@@ -98,6 +79,31 @@ def rollout(env: LandingEnv, act, tasks, keys, domains=None, film: bool = False,
             record["frames"] = frames
         return (nxt, done | (nxt.done > 0)), record
 
+    return step
+
+
+def rollout(env: LandingEnv, act, tasks, keys, domains=None, film: bool = False,
+            stop_when_ended: bool = True):
+    """Runs one episode per (task, key) to its end; returns (drone0, records, qpos0).
+
+    tasks (B, 2), keys (B, key); ``domains``: a batched ``randomize.Domain`` (B, ...) to
+    run the episodes with, or None: each drawn by ``env.reset_with_task`` from the key.
+    Records have a leading time axis (T, B, ...), T the episode length: ``policy_action``
+    is what the policy computed from its (possibly noisy) observation, ``action`` what was
+    applied (the delay line's output), ``command`` the UGV's command; only with ``film``,
+    ``frames`` (T, B, control_steps, nq): the full state after every control interval of
+    each policy step (``env.step_filmed``), what a video shows. drone0 (B, 3) and qpos0
+    (B, nq) are the start states.
+
+    An ended episode is frozen: each later step records its last state again. The batch is
+    stepped in segments of ``segment_steps`` policy steps and stops once every episode has
+    ended; the steps it skips would all have recorded that frozen state, so their records
+    are filled with it: the result is the full-length rollout's, at the cost of the
+    episodes' own lengths. ``stop_when_ended=False`` steps all T steps (what
+    ``tests/test_training.py`` compares the early stop with).
+    """
+    step = episode_step(env, act, film)
+    reset = lambda task, key, domain: env.reset_with_task(key, task, domain)
     if domains is None:
         states = jax.vmap(lambda t, k: reset(t, k, None))(tasks, keys)
     else:
