@@ -287,7 +287,8 @@ def test_the_robust_preset_judges_under_its_training_conditions_the_default_unde
 
 def test_at_the_default_size_evaluation_rows_and_a_checkpoint_are_small():
     """From the loop state's shapes at the default preset (8 192 envs): the evaluation's
-    rows are <= 3 % of the stepped batch and one checkpoint holds <= 20 MB."""
+    rows, one episode each (960: an evaluation lasts one episode; docs/performance.md,
+    "The sweep"), are <= 11 % of the stepped batch, and one checkpoint holds <= 20 MB."""
     from mjx_landing.training import checkpoints
 
 
@@ -295,7 +296,7 @@ def test_at_the_default_size_evaluation_rows_and_a_checkpoint_are_small():
     template = prepare.template(s)
     stepped = template.env.obs.shape[1]  # (devices, N + E, 8)
     assert stepped == s.cfg.ppo.num_envs + s.num_eval_envs
-    assert s.num_eval_envs / stepped <= 0.03, (s.num_eval_envs, stepped)
+    assert s.num_eval_envs / stepped <= 0.11, (s.num_eval_envs, stepped)
     assert s.num_eval_envs * PRESETS["default"].eval_episodes_per_row >= 10 * PRESETS["default"].eval_episodes
     size = checkpoints.nbytes(checkpoints.stored(template))
     assert size <= 20e6, size
