@@ -240,3 +240,19 @@ def test_one_program_with_the_air_runs_still_air_episodes_as_the_env_without_it(
         flown[name] = np.asarray(state.pipeline_state.qpos)
     np.testing.assert_array_equal(flown["still"], flown["off"])
     assert np.abs(flown["air"] - flown["off"]).max() > 1e-4
+
+
+def test_eval_still_air_turns_off_the_air_a_policy_trained_with():
+    """A default-preset policy evaluates in its own air; ``--still-air`` evaluates it in the
+    paper's physics, and an air flag beside it is refused."""
+    from mjx_landing.evaluation import inputs
+    from mjx_landing.evaluation.config import EvalConfig
+
+    trained = PRESETS["default"].env
+    assert trained.ground_effect and trained.rotor_drag and trained.motor_tau
+    as_trained = inputs.configured(trained, inputs.flag_overrides(EvalConfig(), trained))
+    assert (as_trained.ground_effect, as_trained.rotor_drag, as_trained.motor_tau) == (True, True, trained.motor_tau)
+    still = inputs.configured(trained, inputs.flag_overrides(EvalConfig(still_air=True), trained))
+    assert (still.ground_effect, still.rotor_drag, still.motor_tau) == (False, False, None)
+    with pytest.raises(inputs.EvalInputError, match="--still-air turns the air off"):
+        inputs.check_flags(EvalConfig(still_air=True, motor_tau=0.01))

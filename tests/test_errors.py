@@ -154,6 +154,8 @@ EVAL_CASES = {
     "negative motor tau": (["--motor-tau", "-0.01"], "--motor-tau must be a time constant > 0 s, got -0.01"),
     "suite with ground effect": (["--suite", "robust-ci", "--ground-effect"],
                                  "--ground-effect does not combine with --suite"),
+    "still air with drag": (["--still-air", "--drag"], "--still-air turns the air off"),
+    "suite in still air": (["--suite", "robust-ci", "--still-air"], "--still-air does not combine with --suite"),
 }
 
 

@@ -63,6 +63,23 @@ def test_fig4_writes_a_png_from_three_runs(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_fig4_draws_each_seed_to_its_own_end(tmp_path, monkeypatch):
+    """Runs that stop at their target end at different steps: the mean stops at the shortest,
+    each seed's own line goes on to its last evaluation."""
+    ends = [200, 500]
+    runs = []
+    for seed, end in enumerate(ends):
+        run = tmp_path / f"seed{seed}"
+        _write_run(run, [0, 100, end], [0.0, 30.0, 60.0], [0.0, 0.5, 1.0])
+        runs.append(run)
+    drawn = {}
+    monkeypatch.setattr(curves.files, "save_png", lambda fig, path, dpi: drawn.setdefault("fig", fig) and path)
+    curves.fig4(runs, tmp_path / "fig4.png")
+    for ax in drawn["fig"].axes:
+        line_ends = sorted(max(line.get_xdata()) * 1e6 for line in ax.get_lines())
+        assert line_ends == pytest.approx([200, 200, 500])  # the mean, then the two seeds
+
+
 def test_missing_metrics_is_a_one_line_error(tmp_path, capsys):
     assert report_cli.fig4_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "f.png")]) == 2
     err = capsys.readouterr().err

@@ -2,8 +2,8 @@
 
 ``policies/landing.npz``: ``eval.py`` as a user runs it, on this CPU, 16 episodes per task,
 at least 90 % success on each of the 9 training tasks and on the unseen one (0.25 m/s,
-0.5 rad/s); the same in the default preset's air near the deck (ground effect, rotor drag,
-motor lag), which the policy was not trained with.
+0.5 rad/s), in the air near the deck it trained with (the default preset's ground effect,
+rotor drag and motor lag) and in the paper's still air (``--still-air``).
 
 ``policies/landing_robust.npz`` (``--preset robust``, trained on one H100):
 ``eval.py --suite robust-ci`` -- every condition of the robust suite on 3 tasks, 8 episodes
@@ -18,6 +18,7 @@ import sys
 import pytest
 
 from mjx_landing import constants as C
+from mjx_landing.policy import inference
 from mjx_landing.training.config import PRESETS
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -27,13 +28,16 @@ ROBUST_POLICY = ROOT / "policies" / "landing_robust.npz"
 ROBUST_BAR_PCT = 80.0
 
 
-DEFAULT_AIR = ["--ground-effect", "--drag", "--motor-tau", str(PRESETS["default"].env.motor_tau)]
+SHIPPED_POLICY = ROOT / "policies" / "landing.npz"
 
 
 @pytest.mark.xdist_group("shipped_policy")
-@pytest.mark.parametrize("air", [[], DEFAULT_AIR], ids=["as-trained", "default-preset-air"])
+@pytest.mark.parametrize("air", [[], ["--still-air"]], ids=["its-air", "still-air"])
 def test_shipped_policy_lands_in_every_task(air, tmp_path):
-    assert PRESETS["default"].env.ground_effect and PRESETS["default"].env.rotor_drag  # what DEFAULT_AIR sets
+    trained = inference.load_policy(SHIPPED_POLICY).metadata["env_config"]
+    default = PRESETS["default"].env
+    assert (trained["ground_effect"], trained["rotor_drag"], trained["motor_tau"]) == (
+        default.ground_effect, default.rotor_drag, default.motor_tau)  # so [] is the default preset's air
     out = tmp_path / "eval.json"
     proc = subprocess.run(
         [sys.executable, "eval.py", "--episodes", str(EPISODES), *air, "--json", str(out)],

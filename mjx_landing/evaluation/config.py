@@ -67,6 +67,9 @@ class EvalConfig:
     motor_tau: float | None = None
     """The rotors' time constant, s (EnvConfig.motor_tau; Crazyflie 2.x: 0.005). None: the
     policy's (instant rotors unless it trained with a lag)."""
+    still_air: bool = False
+    """Evaluate in still air -- no ground effect, no rotor drag, instant rotors (the paper's
+    physics) -- even a policy trained with the air near the deck on (the default preset's)."""
     video: str | None = None
     """Render the first episode of each task into this MP4, a frame per control interval
     (the states the physics ran through), the camera keeping drone and deck in view.

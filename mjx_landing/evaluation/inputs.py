@@ -114,6 +114,9 @@ def check_flags(cfg: EvalConfig) -> None:
         raise EvalInputError(f"--obs-noise must be a standard deviation >= 0, got {cfg.obs_noise}")
     if cfg.motor_tau is not None and not (math.isfinite(cfg.motor_tau) and cfg.motor_tau > 0):
         raise EvalInputError(f"--motor-tau must be a time constant > 0 s, got {cfg.motor_tau}")
+    if cfg.still_air and (cfg.ground_effect or cfg.drag or cfg.motor_tau is not None):
+        raise EvalInputError("--still-air turns the air off: it does not combine with --ground-effect, --drag "
+                             "or --motor-tau")
     if cfg.episode_length is not None and cfg.episode_length <= 0:
         raise EvalInputError(f"--episode-length must be positive, got {cfg.episode_length}")
     if cfg.episode_length is not None and cfg.episode_length > 10**9:
@@ -130,7 +133,7 @@ def check_suite_flags(cfg: EvalConfig) -> None:
     """EvalInputError for single-condition flags given with --suite, which sets each
     condition itself."""
     given = [f for f in SINGLE_CONDITION_FLAGS if getattr(cfg, f) is not None]
-    given += [f for f in ("action_delay", "obs_noise", "ground_effect", "drag") if getattr(cfg, f)]
+    given += [f for f in ("action_delay", "obs_noise", "ground_effect", "drag", "still_air") if getattr(cfg, f)]
     if given:
         flag = "--" + given[0].replace("_", "-")
         raise EvalInputError(f"{flag} does not combine with --suite, which sets each condition itself")
@@ -147,7 +150,7 @@ def check_video_rate(cfg: EvalConfig, env_cfg: EnvConfig) -> None:
 
 def flag_overrides(cfg: EvalConfig, env_cfg: EnvConfig) -> dict:
     """The EnvConfig fields the single-condition flags set: start ranges, latency, noise,
-    the air's effects."""
+    the air's effects (or their absence, ``--still-air``)."""
     out = {}
     for name in ("start_radius", "start_elevation", "start_azimuth"):
         text = getattr(cfg, name)
@@ -163,6 +166,8 @@ def flag_overrides(cfg: EvalConfig, env_cfg: EnvConfig) -> dict:
         out["rotor_drag"] = True
     if cfg.motor_tau is not None:
         out["motor_tau"] = cfg.motor_tau
+    if cfg.still_air:
+        out.update(ground_effect=False, rotor_drag=False, motor_tau=None)
     return out
 
 

@@ -1,5 +1,6 @@
 """The paper's Fig. 4 from run folders: deterministic evaluation reward and success against
-env steps, mean +- std over seeds (``mjx-landing-figures RUN_DIR ...``)."""
+env steps, mean +- std over seeds up to the shortest run, and each seed's own curve to its
+end: runs that stop at their target end at different steps (``mjx-landing-figures RUN_DIR ...``)."""
 
 import pathlib
 
@@ -54,12 +55,15 @@ def fig4(run_dirs, out: pathlib.Path) -> pathlib.Path:
         if bounds is not None:
             low, high = np.clip(low, *bounds), np.clip(high, *bounds)
         ax.plot(grid / 1e6, mean, "o-", color="tab:blue", markersize=4,
-                label=f"mean of {len(curves)} seed{'s' if len(curves) > 1 else ''}")
+                label=f"mean of {len(curves)} seed{'s, to the shortest run' if len(curves) > 1 else ''}")
         ax.fill_between(grid / 1e6, low, high, color="tab:blue", alpha=0.25, label="+- std")
+        for i, (steps, values) in enumerate(curves):
+            ax.plot(steps / 1e6, values, "-", color="0.45", linewidth=0.8, alpha=0.8,
+                    label="each seed, to its end" if i == 0 else None)
         ax.set_xlabel("env steps (millions)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    ax_r.legend(loc="lower right", fontsize=8)
+    ax_s.legend(loc="lower right", fontsize=8)
     ax_r.set_title("Fig. 4: accumulated reward per episode (deterministic eval)", fontsize=9)
     ax_s.set_title("landing success over all 9 training tasks", fontsize=9)
     fig.tight_layout()
