@@ -73,7 +73,12 @@ def test_fig4_draws_each_seed_to_its_own_end(tmp_path, monkeypatch):
         _write_run(run, [0, 100, end], [0.0, 30.0, 60.0], [0.0, 0.5, 1.0])
         runs.append(run)
     drawn = {}
-    monkeypatch.setattr(curves.files, "save_png", lambda fig, path, dpi: drawn.setdefault("fig", fig) and path)
+
+    def keep(fig, path, dpi):
+        drawn["fig"] = fig
+        return path
+
+    monkeypatch.setattr(curves.files, "save_png", keep)
     curves.fig4(runs, tmp_path / "fig4.png")
     for ax in drawn["fig"].axes:
         line_ends = sorted(max(line.get_xdata()) * 1e6 for line in ax.get_lines())

@@ -44,7 +44,9 @@ def test_shipped_policy_lands_in_every_task(air, tmp_path):
         cwd=ROOT, capture_output=True, text=True, timeout=900,
     )
     assert proc.returncode == 0, proc.stderr
-    rows = json.loads(out.read_text())["tasks"]
+    record = json.loads(out.read_text())
+    assert (record["conditions"]["ground_effect"], record["conditions"]["rotor_drag"]) == (not air, not air)
+    rows = record["tasks"]
     tasks = [tuple(r["task"]) for r in rows]
     assert tasks == [*C.TRAINING_TASKS, C.UNSEEN_TASK]
     assert all(r["episodes"] == EPISODES for r in rows)
