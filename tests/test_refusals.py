@@ -111,6 +111,33 @@ def test_overwrite_empties_everything_but_the_held_lock(tmp_path):
     assert [p.name for p in run.iterdir()] == [".lock"]
 
 
+def test_a_stop_at_once_leaves_the_folder_as_it_was_or_empty(tmp_path):
+    """A second signal, or one while the programs are built, ends the process at once: before
+    the run claims its folder the lock file goes back to how it was (gone if the run made
+    it); after, a fresh run's folder is emptied, lock and all."""
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    with run_folder.Lock(fresh) as lock:
+        assert (fresh / run_folder.LOCK).read_text() == str(os.getpid())
+        run_folder.abort_cleanup(fresh, lock, resume=False)()
+        assert list(fresh.iterdir()) == []
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    (resumed / run_folder.LOCK).write_text("12345")  # a dead run's
+    (resumed / run_folder.CONFIG).write_text("{}")
+    with run_folder.Lock(resumed) as lock:
+        run_folder.abort_cleanup(resumed, lock, resume=True)()
+        assert (resumed / run_folder.LOCK).read_text() == "12345"
+    assert sorted(p.name for p in resumed.iterdir()) == [run_folder.LOCK, run_folder.CONFIG]
+    claimed = tmp_path / "claimed"
+    claimed.mkdir()
+    with run_folder.Lock(claimed) as lock:
+        lock.claim()
+        (claimed / run_folder.CONFIG).write_text("{}")
+        run_folder.abort_cleanup(claimed, lock, resume=False)()
+        assert list(claimed.iterdir()) == []
+
+
 def test_a_killed_writers_temporaries_are_swept(tmp_path):
     (tmp_path / "checkpoints").mkdir()
     stale = [tmp_path / ".policy.npz.x1.tmp", tmp_path / "checkpoints" / ".000000000180.npz.x2.tmp"]

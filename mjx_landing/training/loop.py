@@ -365,11 +365,13 @@ def train(cfg: TrainConfig, stream=None, started: float | None = None, latest: b
               "writes the run folder and prints the progress", file=stream, flush=True)
         stream = open(os.devnull, "w")  # noqa: SIM115 -- closed with the process
     with lock as held:
+        cleanup = run_folder.abort_cleanup(run_dir, held, bool(cfg.resume)) if lead else None
+        if stop is not None:  # a stop at once while the environments and programs are built
+            stop.on_abort = cleanup
         s = prepare.setup(cfg)
         resumed = prepare.open_folder(s, run_dir, held if lead else None)
         with run_folder.console_log(run_dir, stream, lead) as stream, _stop_request(stop) as stop:
-            if lead and not cfg.resume:  # stopped at once before a checkpoint: leave it empty
-                stop.on_abort = lambda: run_folder.abandon(run_dir)
+            stop.on_abort = cleanup
             trainer, stopped_by, result = _run(s, run_dir, resumed, stream, started, stop)
             farewell(trainer, started, stopped_by, lambda text: print(text, file=stream, flush=True))
     learner = ppo.first_replica(trainer.state.learner)

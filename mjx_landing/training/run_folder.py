@@ -104,6 +104,19 @@ def abandon(run_dir: pathlib.Path) -> None:
     (run_dir / LOCK).unlink(missing_ok=True)
 
 
+def abort_cleanup(run_dir: pathlib.Path, lock: "Lock", resume: bool):
+    """What a stop at once (a second signal, or one before the training steps run) does to
+    the run folder: before the run claims it, the lock file goes back to how it was; after,
+    a fresh run's folder is emptied unless it holds a checkpoint (``abandon``). Either way
+    the folder is resumable or clean, never a half-started run."""
+    def cleanup() -> None:
+        if not lock.claimed:
+            lock.undo()
+        elif not resume:
+            abandon(run_dir)
+    return cleanup
+
+
 def sweep_temporary(run_dir: pathlib.Path) -> list[pathlib.Path]:
     """Deletes the temporary files (``files.atomic_write``'s) a killed writer left in the
     run folder and its checkpoints; call it only while holding the folder's lock."""
@@ -153,8 +166,10 @@ class Lock:
         self.path = run_dir / LOCK
         self._fd = None
         self._before = None  # the lock file's bytes before this run (None: claimed, or new)
+        self._created = False  # this run made the lock file
 
     def __enter__(self):
+        self._created = not self.path.exists()
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -176,6 +191,20 @@ class Lock:
     def claim(self) -> None:
         """The run has been accepted: the lock file keeps this process's id."""
         self._before = None
+
+    @property
+    def claimed(self) -> bool:
+        return self._fd is not None and self._before is None
+
+    def undo(self) -> None:
+        """For a process about to end at once before it claimed the folder: the lock file as
+        it was before this run, gone if this run made it."""
+        if self._fd is None or self._before is None:
+            return
+        if self._created:
+            self.path.unlink(missing_ok=True)
+        else:
+            self._write(self._before)
 
     def __exit__(self, *exc):
         if self._fd is not None:
