@@ -291,13 +291,16 @@ def test_an_interrupted_and_resumed_run_equals_the_run_uninterrupted(sigterm_run
 
 # --- Checkpoints written beside the training, not in its way -----------------------------------
 def test_training_steps_go_on_while_a_checkpoint_is_written(tmp_path):
-    """Each write slowed to 1.5 s: training steps end while it is under way."""
+    """Each write held until three training steps have ended after it began (or 5 s pass
+    without one: the training has stopped or waits for the write): steps go on meanwhile.
+    Held by the steps, not by a fixed time, so that a slow machine's steps cannot fail it."""
     real_save, real_step = checkpoints.save, loop.Trainer.step
     writes, steps = [], []
 
     def slow_save(*args):
         began = time.time()
-        time.sleep(1.5)
+        while sum(t > began for t in steps) < 3 and time.time() - max([began, *steps]) < 5.0:
+            time.sleep(0.01)
         path = real_save(*args)
         writes.append((began, time.time()))
         return path
