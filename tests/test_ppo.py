@@ -3,6 +3,8 @@ evaluation rides in the training batch, counts each episode once at the step it 
 runs each row's quota of episodes back to back, ends as soon as its last episode does, and
 a new one starts from a fresh snapshot with the same start keys."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -93,3 +95,20 @@ def test_a_stop_request_of_any_device_reaches_every_report(programs):
     state, (quiet,) = stepped(programs, state, 1)
     _, (asked,) = stepped(programs, state, 1, stop=True)
     assert not quiet.stop and asked.stop
+
+
+def test_the_learning_rate_schedule_runs_linearly_to_its_final_value_and_reaches_the_step(programs):
+    """``--learning-rate-final``: the rate is a function of the step (so a resume continues
+    it), linear from ``learning_rate`` to the final value at ``num_timesteps``; the step
+    applies it: at a final rate of 0, the last step leaves the policy as it was."""
+    sched = dataclasses.replace(P, num_timesteps=1000, learning_rate=1e-3, learning_rate_final=0.0)
+    assert [ppo.learning_rate(sched, s) for s in (0, 250, 1000, 5000)] == pytest.approx([1e-3, 7.5e-4, 0.0, 0.0])
+    assert ppo.learning_rate(P, 10**9) == P.learning_rate  # None: constant
+    fresh = lambda: programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    params = lambda s: jax.tree.leaves(jax.device_get(s.learner.params.policy))
+    before = params(fresh())
+    moved, _ = programs.step(fresh(), ppo.hyper(sched, 0), np.full((1,), False))  # the step donates its state
+    still, _ = programs.step(fresh(), ppo.hyper(sched, 1000), np.full((1,), False))
+    assert any(not np.array_equal(a, b) for a, b in zip(params(moved), before, strict=True))
+    for a, b in zip(params(still), before, strict=True):
+        np.testing.assert_array_equal(a, b)

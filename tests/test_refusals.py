@@ -21,6 +21,8 @@ from mjx_landing.training.config import PRESETS
 
 NONFINITE_TRAIN = {
     "entropy cost nan": (["--entropy-cost", "nan"], "--entropy-cost must be a number >= 0, got nan"),
+    "final learning rate negative": (["--learning-rate-final", "-1e-4"],
+                                     "--learning-rate-final must be a number >= 0, got -0.0001"),
     "reward scaling inf": (["--reward-scaling", "inf"], "--reward-scaling must be a positive number, got inf"),
     "clipping nan": (["--clipping-epsilon", "nan"], "--clipping-epsilon must be a positive number, got nan"),
     "gae lambda above 1": (["--gae-lambda", "1.5"], "--gae-lambda must be in [0, 1], got 1.5"),

@@ -17,7 +17,8 @@ def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
     count; tasks 0..K-2 are the training tasks, K-1 the unseen one. ``eval/episode_<name>``
     are means over the training tasks' episodes (Brax's names), ``eval/task<i>/landed``
     each training task's success over its ``eval/task<i>/episodes`` ended episodes,
-    ``eval/worst_task_landed`` the lowest of those, and ``eval/unseen/<name>`` the unseen
+    ``eval/worst_task_landed`` the lowest of those among the tasks that ended an episode (a
+    task none of whose episodes has ended has no success yet, not 0 %), and ``eval/unseen/<name>`` the unseen
     task's rates over the ``eval/unseen/episodes`` it ended (an evaluation over early, once
     every training task's verdict is certain, may have ended few or none of them).
     """
@@ -36,7 +37,8 @@ def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
     row.update({f"eval/task{i}/landed": landed[i] for i in range(t)})
     row.update({f"eval/task{i}/episodes": episodes[i] for i in range(t)})
     row["eval/tasks"] = t
-    row["eval/worst_task_landed"] = landed[:t].min()
+    ended = episodes[:t] > 0  # (T,)
+    row["eval/worst_task_landed"] = landed[:t][ended].min() if ended.any() else 0.0
     row["eval/unseen/episodes"] = episodes[t]
     for name in endings.names():
         row[f"eval/unseen/{name}"] = per_task(name)[t]

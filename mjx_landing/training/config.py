@@ -41,7 +41,11 @@ class PPOConfig:
     num_updates_per_batch: int = 4
     """Passes over each batch of experience."""
     learning_rate: float = 3e-4
-    """Adam learning rate."""
+    """Adam learning rate (at step 0, with ``learning_rate_final``)."""
+    learning_rate_final: float | None = None
+    """Learning rate at ``num_timesteps``, reached linearly from ``learning_rate`` (a function
+    of the step, so a resumed run continues the schedule; an input of the compiled step, so
+    no new compile). None: constant."""
     entropy_cost: float = 1e-2
     """Entropy bonus weight."""
     discounting: float = 0.97

@@ -157,6 +157,7 @@ class Trainer:
         seconds = self.progress.elapsed() - ledger.eval_began_s
         row.update({"eval/seconds": seconds, "eval/seen_at_step": ledger.step,
                     "training/sps": self.trained / self.train_s if self.train_s else 0.0,
+                    "training/learning_rate": ppo.learning_rate(cfg.ppo, ledger.step),
                     **{f"training/{k}": float(v) for k, v in step_report.losses.items()}})
         if self.s.lead:
             with self.writes(ledger.step):
@@ -177,10 +178,9 @@ def loop(trainer: Trainer, stop: stop_request.StopRequest) -> int | None:
     """Training steps until the step budget, the target or a stop signal; returns the
     signal that stopped it (None otherwise)."""
     s, ledger = trainer.s, trainer.ledger
-    hyper = ppo.hyper(s.cfg.ppo)
     first = True
     while ledger.step < s.cfg.ppo.num_timesteps:
-        step_report = trainer.step(hyper, stop.requested)
+        step_report = trainer.step(ppo.hyper(s.cfg.ppo, ledger.step), stop.requested)
         if first:
             stop.stepping = True  # compiled: a first signal now stops after a step
             ledger.target_step = ledger.target_s = None  # training on: a target is reached anew

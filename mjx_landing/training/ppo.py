@@ -56,9 +56,18 @@ class Hyper:
     reward_scaling: jax.Array  # ()
 
 
-def hyper(p: PPOConfig) -> Hyper:
+def learning_rate(p: PPOConfig, step: int) -> float:
+    """``p.learning_rate``, or its linear way to ``p.learning_rate_final`` at ``step``."""
+    if p.learning_rate_final is None:
+        return p.learning_rate
+    done = min(step / p.num_timesteps, 1.0)
+    return p.learning_rate + (p.learning_rate_final - p.learning_rate) * done
+
+
+def hyper(p: PPOConfig, step: int = 0) -> Hyper:
+    """The hyper-parameters of the training step that begins at env step ``step``."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)
-    return Hyper(f32(p.learning_rate), f32(p.entropy_cost), f32(p.clipping_epsilon),
+    return Hyper(f32(learning_rate(p, step)), f32(p.entropy_cost), f32(p.clipping_epsilon),
                  f32(p.reward_scaling))
 
 
