@@ -45,7 +45,8 @@ class PPOConfig:
     learning_rate_final: float | None = None
     """Learning rate at ``num_timesteps``, reached linearly from ``learning_rate`` (a function
     of the step, so a resumed run continues the schedule; an input of the compiled step, so
-    no new compile). None: constant."""
+    no new compile; logged as ``training/learning_rate`` at each evaluated policy's step).
+    None: constant."""
     entropy_cost: float = 1e-2
     """Entropy bonus weight."""
     discounting: float = 0.97

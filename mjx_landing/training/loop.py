@@ -157,7 +157,7 @@ class Trainer:
         seconds = self.progress.elapsed() - ledger.eval_began_s
         row.update({"eval/seconds": seconds, "eval/seen_at_step": ledger.step,
                     "training/sps": self.trained / self.train_s if self.train_s else 0.0,
-                    "training/learning_rate": ppo.learning_rate(cfg.ppo, ledger.step),
+                    "training/learning_rate": ppo.learning_rate(cfg.ppo, ledger.eval_step),
                     **{f"training/{k}": float(v) for k, v in step_report.losses.items()}})
         if self.s.lead:
             with self.writes(ledger.step):
