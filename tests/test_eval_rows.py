@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from mjx_landing.task import endings, scores
-
 from mjx_landing.training.config import PRESETS, eval_rows_per_task, num_eval_envs
 
 

@@ -18,9 +18,10 @@ def evaluation_scores(totals: dict, num_training_tasks: int) -> dict:
     are means over the training tasks' episodes (Brax's names), ``eval/task<i>/landed``
     each training task's success over its ``eval/task<i>/episodes`` ended episodes,
     ``eval/worst_task_landed`` the lowest of those among the tasks that ended an episode (a
-    task none of whose episodes has ended has no success yet, not 0 %), and ``eval/unseen/<name>`` the unseen
-    task's rates over the ``eval/unseen/episodes`` it ended (an evaluation over early, once
-    every training task's verdict is certain, may have ended few or none of them).
+    task none of whose episodes has ended has no success yet, not 0 %), and
+    ``eval/unseen/<name>`` the unseen task's rates over the ``eval/unseen/episodes`` it
+    ended (an evaluation over early, once every training task's verdict is certain, may
+    have ended few or none of them).
     """
     t = num_training_tasks
     totals = {k: np.asarray(v, dtype=np.float64) for k, v in totals.items()}

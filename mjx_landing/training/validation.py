@@ -86,7 +86,8 @@ def _check_ppo_numbers(p) -> None:
         raise ConfigError(f"--discounting must be in (0, 1], got {p.discounting}")
     if not (_finite(p.gae_lambda) and 0 <= p.gae_lambda <= 1):
         raise ConfigError(f"--gae-lambda must be in [0, 1], got {p.gae_lambda}")
-    if p.learning_rate_final is not None and not (_finite(p.learning_rate_final) and p.learning_rate_final >= 0):
+    final = p.learning_rate_final
+    if final is not None and not (_finite(final) and final >= 0):
         raise ConfigError(f"--learning-rate-final must be a number >= 0, got {p.learning_rate_final}")
     if not (_finite(p.entropy_cost) and p.entropy_cost >= 0):
         raise ConfigError(f"--entropy-cost must be a number >= 0, got {p.entropy_cost}")
