@@ -88,7 +88,7 @@ def _check_ppo_numbers(p) -> None:
         raise ConfigError(f"--gae-lambda must be in [0, 1], got {p.gae_lambda}")
     final = p.learning_rate_final
     if final is not None and not (_finite(final) and final >= 0):
-        raise ConfigError(f"--learning-rate-final must be a number >= 0, got {p.learning_rate_final}")
+        raise ConfigError(f"--learning-rate-final must be a number >= 0, got {final}")
     if not (_finite(p.entropy_cost) and p.entropy_cost >= 0):
         raise ConfigError(f"--entropy-cost must be a number >= 0, got {p.entropy_cost}")
     for name in ("clipping_epsilon", "reward_scaling"):
