@@ -195,7 +195,7 @@ def _default() -> TrainConfig:
         env=EnvConfig(shaping_k=0.1, task_jitter=(0.05, math.pi / 8), ground_effect=True,
                       rotor_drag=True, motor_tau=C.CF_MOTOR_TAU),
         ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, batch_size=256,
-                      num_updates_per_batch=8, learning_rate=1e-3),
+                      num_updates_per_batch=8, learning_rate=1e-3, entropy_cost=3e-3),
         target_success=0.95, eval_episodes_per_row=1,
     )
 
