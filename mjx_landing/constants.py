@@ -87,4 +87,6 @@ TASK_SPEEDS = (0.1, 0.2, 0.3)  # m/s
 TASK_TURN_RATES = (-math.pi / 4, 0.0, math.pi / 4)  # rad/s
 TRAINING_TASKS = tuple((v, w) for v in TASK_SPEEDS for w in TASK_TURN_RATES)
 UNSEEN_TASK = (0.25, 0.5)
+# The paper's start: radius m, elevation rad, azimuth rad from +x (pi/2: the UGV's left)
+PAPER_START_POSE = (3.0, math.pi / 8, math.pi / 2)
 TASK_BOX = ((0.0, 0.4), (-1.0, 1.0))  # (v m/s, w rad/s): the robust preset's box of tasks and its suite's

@@ -79,6 +79,8 @@ TRAIN_CASES = {
     "zero motor tau": (["--motor-tau", "0"], "--motor-tau must be a positive number, got 0.0"),
     "box with jitter": (["--task-box", "0", "0.4", "-1", "1"], "--task-box and --task-jitter exclude each other"),
     "probability above 1": (["--command-change-prob", "1.5"], "--command-change-prob must lie within [0, 1]"),
+    "negative paper-start share": (["--paper-start-prob", "-0.1"],
+                                   "--paper-start-prob must lie within [0, 1], got -0.1"),
 }
 
 

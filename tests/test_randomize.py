@@ -237,6 +237,20 @@ def test_draws_fill_their_ranges_deterministically():
     assert np.all(fixed.mass_scale == 1.0)
 
 
+def test_a_share_of_the_starts_is_the_papers_pose_and_the_rest_the_ranges_own_draws():
+    cfg = PRESETS["robust"].env
+    keys = jax.random.split(jax.random.PRNGKey(6), 2000)
+
+    def poses(c):
+        return np.asarray(jax.jit(jax.vmap(lambda k: randomize.draw(c, k, jnp.array([0.2, 0.0]), 0.8).start_pose))(keys))
+
+    mixed, ranged = poses(cfg), poses(dataclasses.replace(cfg, paper_start_prob=0.0))
+    at_paper = np.all(mixed == np.float32(C.PAPER_START_POSE), axis=1)
+    assert cfg.paper_start_prob == 0.25 and 420 < at_paper.sum() < 580  # binomial: 500 +- 19
+    np.testing.assert_array_equal(mixed[~at_paper], ranged[~at_paper])  # its own stream: the rest unchanged
+    assert not np.any(np.all(ranged == np.float32(C.PAPER_START_POSE), axis=1))
+
+
 def test_drawn_mass_thrust_and_friction_are_the_simulated_ones(env):
     d = randomize.draw(ON, jax.random.PRNGKey(2), jnp.zeros(2), env.nominal_wheel_friction)
     d = d.replace(mass_scale=jnp.float32(1.15), thrust_scale=jnp.float32(0.93), wheel_friction=jnp.float32(0.55))

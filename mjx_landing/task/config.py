@@ -28,18 +28,22 @@ class EnvConfig:
     """t_land in policy steps: continuous contact with the inner area needed to land."""
     boundary: float = 5.0
     """d_boundary, m: farther than this from the landing-area centre is out of bounds."""
-    start_radius: tuple[float, float] = (3.0, 3.0)
+    start_radius: tuple[float, float] = (C.PAPER_START_POSE[0],) * 2
     """(low, high) start distance from the landing-area centre, m, drawn uniformly per
     episode; (3, 3): the paper's fixed 3 m. A single number x means (x, x)."""
-    start_elevation: tuple[float, float] = (math.pi / 8, math.pi / 8)
+    start_elevation: tuple[float, float] = (C.PAPER_START_POSE[1],) * 2
     """(low, high) start elevation angle above the horizontal, rad, uniform per episode;
     the paper: pi/8."""
-    start_azimuth: tuple[float, float] = (math.pi / 2, math.pi / 2)
+    start_azimuth: tuple[float, float] = (C.PAPER_START_POSE[2],) * 2
     """(low, high) start azimuth from +x, rad, uniform per episode; the paper: pi/2 (on the
     UGV's left, +y); (0, 2 pi): any direction."""
     start_deviation: float = 0.2
     """Half-width of the uniform random deviation added to each start coordinate, m (after
     the radius, elevation and azimuth)."""
+    paper_start_prob: float = 0.0
+    """Probability that an episode starts from the paper's pose (3 m, pi/8, pi/2, then the
+    deviation) instead of a draw from the start ranges: wide ranges give that one pose,
+    where ``eval.py`` and most of the robust suite judge a policy, little weight. 0: never."""
     reward_k: float = 0.001
     """k of eq. 4."""
     r_dock: float = 30.0
@@ -226,8 +230,10 @@ def _check_scalars(c: EnvConfig) -> None:
     _number("shaping_k", c.shaping_k, low=0, optional=True)
     _number("shaping_discount", c.shaping_discount, low=0, high=1, optional=True)
     _number("start_deviation", c.start_deviation, low=0)
-    if not (isinstance(c.command_change_prob, (int, float)) and 0.0 <= c.command_change_prob <= 1.0):
-        raise ValueError(f"--command-change-prob must lie within [0, 1], got {c.command_change_prob}")
+    for name in ("command_change_prob", "paper_start_prob"):
+        value = getattr(c, name)
+        if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+            raise ValueError(f"--{name.replace('_', '-')} must lie within [0, 1], got {value}")
 
 
 def _check_tasks(c: EnvConfig) -> None:

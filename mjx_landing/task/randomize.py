@@ -8,7 +8,7 @@ handful of numbers that make one episode what it is; ``LandingEnv`` keeps it in
 
 | randomisation   | EnvConfig field(s)             | where it acts                                     |
 |-----------------|--------------------------------|---------------------------------------------------|
-| start pose      | start_radius/elevation/azimuth | ``start_position`` at reset                       |
+| start pose      | start_*, paper_start_prob      | ``start_position`` at reset                       |
 | action latency  | action_delay                   | the delay line (``push``/``delayed``) in step      |
 | sensor noise    | obs_noise_pos, obs_noise_vel   | ``observe``: the policy's observation only         |
 | drone mass      | mass_scale                     | the episode's model: body mass and inertia        |
@@ -98,7 +98,11 @@ def box_task(key: jax.Array, box) -> jax.Array:
 def _start_pose(c, keys, ctx):
     low = jnp.asarray([c.start_radius[0], c.start_elevation[0], c.start_azimuth[0]], jnp.float32)
     high = jnp.asarray([c.start_radius[1], c.start_elevation[1], c.start_azimuth[1]], jnp.float32)
-    return {"start_pose": jax.random.uniform(keys("start_pose"), (3,), minval=low, maxval=high)}  # (3,)
+    pose = jax.random.uniform(keys("start_pose"), (3,), minval=low, maxval=high)  # (3,)
+    if c.paper_start_prob > 0:
+        paper = jax.random.bernoulli(keys("paper_start"), c.paper_start_prob)
+        pose = jnp.where(paper, jnp.asarray(C.PAPER_START_POSE, jnp.float32), pose)
+    return {"start_pose": pose}
 
 
 def _action_delay(c, keys, ctx):
@@ -165,7 +169,8 @@ def _set_friction(model, domain, ids):
 
 
 DECLARATIONS = [
-    Randomisation("start_pose", (), ("start_pose",), _start_pose, {"start_pose": 0}, conditions=(
+    Randomisation("start_pose", ("paper_start_prob",), ("start_pose",), _start_pose,
+                  {"start_pose": 0, "paper_start": 11}, conditions=(
         ("wide-start", "start radius 1.5-5 m, any azimuth, elevation 0.15-1.2 rad",
          {"start_radius": (1.5, 5.0), "start_elevation": (0.15, 1.2), "start_azimuth": (0.0, 2 * math.pi)}),)),
     Randomisation("action_delay", ("action_delay",), ("action_delay",), _action_delay, {"action_delay": 1},

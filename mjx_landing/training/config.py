@@ -206,12 +206,15 @@ def _robust() -> TrainConfig:
     # The start radius reaches 5 m (plus the 0.2 m deviation per axis, up to 5.35 m), so
     # the boundary moves from 5 to 6 m: no episode may start out of bounds. The task box
     # replaces the 9 tasks and their jitter. The air's three effects (the default's) have
-    # their coefficients scaled per episode (the motor's time constant up to 0.02 s).
+    # their coefficients scaled per episode (the motor's time constant up to 0.02 s). A
+    # quarter of the episodes start from the paper's pose, where the suite judges most of its
+    # conditions: from the ranges alone, policies of 105-200 M steps failed there (73-88 % on
+    # the worst nominal task) while their wide starts landed 99.7-99.8 % (docs/robustness.md).
     default = _default()
     env = dataclasses.replace(
         default.env,
         start_radius=(1.5, 5.0), start_elevation=(0.15, 1.2), start_azimuth=(0.0, 2 * math.pi),
-        boundary=6.0, task_jitter=(0.0, 0.0), action_delay=(0, 2),
+        paper_start_prob=0.25, boundary=6.0, task_jitter=(0.0, 0.0), action_delay=(0, 2),
         obs_noise_pos=(0.0, 0.05), obs_noise_vel=(0.0, 0.05), mass_scale=(0.8, 1.2),
         thrust_scale=(0.9, 1.1), wheel_friction=(0.5, 1.0), task_box=C.TASK_BOX,
         command_change_prob=0.5, ground_effect_scale=(0.5, 1.5), drag_scale=(0.5, 2.0),
