@@ -5,7 +5,7 @@ at least 90 % success on each of the 9 training tasks and on the unseen one (0.2
 0.5 rad/s), in the air near the deck it trained with (the default preset's ground effect,
 rotor drag and motor lag) and in the paper's still air (``--still-air``).
 
-``policies/landing_robust.npz`` (``--preset robust``, trained on one H100):
+``policies/landing_robust.npz`` (``--preset robust``, trained on one H100 and an H200):
 ``eval.py --suite robust-ci`` -- every condition of the robust suite on 3 tasks, 8 episodes
 each, and a 3 x 3 task grid -- at least 80 % mean success in each condition.
 """
