@@ -2,10 +2,11 @@
 numpy port of gym-pybullet-drones' ``BaseAviary._groundEffect`` / ``_drag``, the motor lag's
 time constant, and their physical responses in MJX (open-loop hover over the deck, a coast).
 
-Cost: the formula tests are eager JAX on small arrays; the MJX tests jit one stepping loop
-per effect set (three compiles of a single environment), the env test two envs' steps.
+Cost: the formula tests are eager JAX on small arrays; the MJX flights share one compiled
+stepping loop of a single environment (``open_loop_program``), the env test two envs' steps.
 """
 
+import functools
 import math
 
 import jax
@@ -116,36 +117,57 @@ def test_rotor_heights_over_the_deck_and_the_floor():
 HOVER_THRUST = C.CF_MASS * C.GRAVITY / 4  # N per rotor
 
 
-def open_loop(effects, position, velocity, steps):
-    """The drone's (steps, 3) positions and velocities at a constant hover thrust, from
-    ``position`` and ``velocity``, the UGV parked; the rotors spin at the hover speed."""
-    physics = P.make_physics(effects=effects)
-    data = mjx.make_data(physics.model)
+OPEN_LOOP_STEPS = 50  # physics steps (1 s), the longest flight below; shorter ones are its start
+OPEN_LOOP_EFFECTS = aero.Effects(ground_effect=True, drag=True)
+"""The open-loop flight's physics: both effects traced, an effect off by its zero coefficient
+(the zero factors of a suite's union program; the env test below shows them bit for bit the
+physics without the effect), so that every flight here runs one compiled program."""
+
+
+@functools.cache
+def open_loop_program():
+    """The jitted flight ``(position (3,), velocity (3,), coefficients) -> positions and
+    velocities (OPEN_LOOP_STEPS, 3)``: a constant hover thrust, the UGV parked, the rotors
+    at the hover speed."""
+    physics = P.make_physics(effects=OPEN_LOOP_EFFECTS)
+    data0 = mjx.make_data(physics.model)
     q, v = physics.ids.drone_qpos, physics.ids.drone_qvel
-    ugv_data = mjx.forward(physics.model, data)
-    qpos = ugv_data.qpos.at[q:q + 3].set(jnp.asarray(position)).at[q + 3:q + 7].set(jnp.array([1.0, 0, 0, 0]))
-    data = data.replace(qpos=qpos, qvel=data.qvel.at[v:v + 3].set(jnp.asarray(velocity)))
     command = jnp.full(4, HOVER_THRUST, jnp.float32)
-    data = data.replace(ctrl=data.ctrl.at[jnp.asarray(physics.ids.rotor_actuators)].set(command))
 
     @jax.jit
-    def run(data):
+    def run(position, velocity, coeffs):
+        qpos = data0.qpos.at[q:q + 3].set(position).at[q + 3:q + 7].set(jnp.array([1.0, 0, 0, 0]))
+        data = data0.replace(qpos=qpos, qvel=data0.qvel.at[v:v + 3].set(velocity))
+        data = data.replace(ctrl=data.ctrl.at[jnp.asarray(physics.ids.rotor_actuators)].set(command))
+
         def step(carry, _):
             d, rpm = carry
-            d, rpm = P.apply_air(physics, d, rpm, command, aero.nominal_aero())
+            d, rpm = P.apply_air(physics, d, rpm, command, coeffs)
             d = mjx.step(physics.model, d)
             return (d, rpm), (d.qpos[q:q + 3], d.qvel[v:v + 3])
 
-        return jax.lax.scan(step, (data, P.init_controller().rotor_rpm), None, length=steps)[1]
+        return jax.lax.scan(step, (data, P.init_controller().rotor_rpm), None, length=OPEN_LOOP_STEPS)[1]
 
-    pos, vel = run(data)
-    return np.asarray(pos), np.asarray(vel)
+    return run
+
+
+def open_loop(effects, position, velocity, steps):
+    """The drone's (steps, 3) positions and velocities at a constant hover thrust, from
+    ``position`` and ``velocity``, the UGV parked, with ``effects``' nominal coefficients."""
+    assert steps <= OPEN_LOOP_STEPS and not effects.motor_lag
+    nominal = aero.nominal_aero()
+    coeffs = aero.Aero(ground_effect=jnp.float32(nominal.ground_effect if effects.ground_effect else 0.0),
+                       drag_xy=jnp.float32(nominal.drag_xy if effects.drag else 0.0),
+                       drag_z=jnp.float32(nominal.drag_z if effects.drag else 0.0),
+                       motor_tau=jnp.float32(0.0))
+    pos, vel = open_loop_program()(jnp.asarray(position, jnp.float32), jnp.asarray(velocity, jnp.float32), coeffs)
+    return np.asarray(pos[:steps]), np.asarray(vel[:steps])
 
 
 def deck_top():
+    """The UGV's (x, y) and the height of the deck's top at the start (the UGV parked)."""
     physics = P.make_physics()
-    data = mjx.forward(physics.model, mjx.make_data(physics.model))
-    ugv_pos, _, _, _ = P.ugv_pose(physics, data)
+    ugv_pos, _, _, _ = P.ugv_pose(physics, mjx.make_data(physics.model))
     return float(ugv_pos[0]), float(ugv_pos[1]), float(ugv_pos[2]) + max(c[2] for c in physics.deck.centres)
 
 
