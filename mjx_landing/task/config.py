@@ -233,7 +233,7 @@ def _check_scalars(c: EnvConfig) -> None:
     for name in ("command_change_prob", "paper_start_prob"):
         value = getattr(c, name)
         if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-            raise ValueError(f"--{name.replace('_', '-')} must lie within [0, 1], got {value}")
+            raise ValueError(f"{_flag(name)} must lie within [0, 1], got {value}")
 
 
 def _check_tasks(c: EnvConfig) -> None:
