@@ -20,7 +20,8 @@ FORMAT = "mjx_landing.policy/1"
 _ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,
-    "swish": lambda x: x / (1.0 + np.exp(-x)),
+    # x * sigmoid(x) through tanh: the same value, and no overflow in exp for large -x
+    "swish": lambda x: x * 0.5 * (1.0 + np.tanh(0.5 * x)),
 }
 ACTIVATIONS = tuple(_ACTIVATIONS)
 """Hidden-layer activations a policy may use (``PPOConfig.activation``); each has its numpy
