@@ -156,10 +156,10 @@ def open_loop(effects, position, velocity, steps):
     ``position`` and ``velocity``, the UGV parked, with ``effects``' nominal coefficients."""
     assert steps <= OPEN_LOOP_STEPS and not effects.motor_lag
     nominal = aero.nominal_aero()
-    coeffs = aero.Aero(ground_effect=jnp.float32(nominal.ground_effect if effects.ground_effect else 0.0),
-                       drag_xy=jnp.float32(nominal.drag_xy if effects.drag else 0.0),
-                       drag_z=jnp.float32(nominal.drag_z if effects.drag else 0.0),
-                       motor_tau=jnp.float32(0.0))
+    coeffs = nominal.replace(ground_effect=nominal.ground_effect if effects.ground_effect else 0.0,
+                             drag_xy=nominal.drag_xy if effects.drag else 0.0,
+                             drag_z=nominal.drag_z if effects.drag else 0.0,
+                             motor_tau=0.0)
     pos, vel = open_loop_program()(jnp.asarray(position, jnp.float32), jnp.asarray(velocity, jnp.float32), coeffs)
     return np.asarray(pos[:steps]), np.asarray(vel[:steps])
 
