@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 from assertions import assert_one_error_line  # tests/ is on sys.path
 
+from mjx_landing import constants as C
 from mjx_landing.cli import eval as eval_cli
 from mjx_landing.cli import parse
 from mjx_landing.cli import train as train_cli
-from mjx_landing.evaluation import evaluate, rollout
+from mjx_landing.evaluation import evaluate, inputs, rollout
 from mjx_landing.policy import export, inference
 from mjx_landing.task import env as landing_env
 
@@ -63,7 +64,9 @@ TRAIN_CASES = {
     "preset without a name": (["--preset"], "--preset expects a value"),
     "unknown flag": (["--num-env", "8"], "unrecognized argument(s): --num-env 8"),
     "bad bool": (["--normalize-observations", "maybe"], "unrecognized argument(s): maybe"),
-    "odd task list": (["--tasks", "0.1", "0.2", "0.3"], "--tasks: invalid value '0.1 0.2 0.3'"),
+    "odd task list": (["--tasks", "0.1", "0.2", "0.3"], "malformed task '0.3' in --tasks"),
+    "task not numbers": (["--tasks", "0.1,0;fast,slow"], "malformed task 'fast,slow' in --tasks"),
+    "task beyond the UGV": (["--tasks", "0.1,0;2,0"], "--tasks: task (2 m/s, 0 rad/s) is beyond the UGV"),
     "no tasks": (["--tasks"], "--tasks holds no task"),
     "negative task jitter": (["--task-jitter", "0.05", "-0.1"], "--task-jitter must be two numbers >= 0"),
     "bad dt": (["--physics-dt", "0.03"], "--physics-dt 0.03 must divide --control-dt 0.02"),
@@ -88,6 +91,17 @@ TRAIN_CASES = {
 def test_bad_train_command_line(argv, fragment, tmp_path, capsys, no_build):
     rc = train_cli.main([*argv, "--out", str(tmp_path / "run"), "--compile-cache", ""])
     assert_one_error_line(rc, capsys.readouterr().err, fragment)
+
+
+def test_train_takes_tasks_as_eval_does_and_keeps_its_default_exact():
+    eval_form = "0.1,0;0.2,0.5;0.3,-0.785"
+    expected = ((0.1, 0.0), (0.2, 0.5), (0.3, -0.785))
+    for argv in (["--tasks", eval_form], [f"--tasks={eval_form}"], ["--tasks", "0.1,0", "0.2,0.5", "0.3,-0.785"],
+                 ["--tasks", "0.1", "0", "0.2", "0.5", "0.3", "-0.785"]):
+        assert train_cli.parse_train_args(argv).env.tasks == expected, argv
+    assert tuple(inputs.parse_tasks(eval_form)) == expected
+    # The help shows the default rounded; the parsed default is the constant itself.
+    assert train_cli.parse_train_args([]).env.tasks == C.TRAINING_TASKS
 
 
 def test_output_folder_that_cannot_be_written(tmp_path, capsys, no_build):

@@ -13,12 +13,31 @@ import signal
 import sys
 
 import tyro
+from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec, PrimitiveTypeInfo
 
+from mjx_landing.task.config import tasks_from_text
 from mjx_landing.training import stop_request
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes,)
 """Flags named by their field alone; a bool is an on/off pair (--tensorboard / --no-tensorboard)."""
 INTERRUPTED = stop_request.exit_status(signal.SIGINT)  # 130, as shells report a Ctrl-C
+
+REGISTRY = ConstructorRegistry()
+"""How tyro reads the types whose command-line form is ours."""
+
+TaskList = tuple[tuple[float, float], ...]
+
+
+@REGISTRY.primitive_rule
+def _task_list(info: PrimitiveTypeInfo) -> PrimitiveConstructorSpec | None:
+    """train.py's --tasks written as eval.py's: "0.1,0;0.2,0.5" (or "0.1 0 0.2 0.5")."""
+    if info.type != TaskList:
+        return None
+    return PrimitiveConstructorSpec(
+        nargs="*", metavar="V,W;V,W...",
+        instance_from_str=lambda tokens: tasks_from_text(" ".join(tokens)),
+        is_instance=lambda x: isinstance(x, tuple) and all(isinstance(t, tuple) and len(t) == 2 for t in x),
+        str_from_instance=lambda tasks: [";".join(f"{v:.4g},{w:.4g}" for v, w in tasks)])
 
 
 def prog(script: str) -> str:
@@ -96,6 +115,9 @@ def _one_line(event, args) -> str | None:
             return f"{name} expects a value" + (f" ({metavar})" if metavar else "")
         return f"{name} takes no value, got {event.offending_value!r}"
     if isinstance(event, E.InstantiationFailure):
+        own = (event.message or "").strip()
+        if name and name in own and "\n" not in own:  # a constructor of ours (REGISTRY) worded it
+            return own
         if name:
             value = given(args, name)
             if value is not None:
@@ -137,7 +159,7 @@ def parse(cls, args, prog: str, **kwargs):
     captured = io.StringIO()
     try:
         with hooked, contextlib.redirect_stderr(captured):
-            return tyro.cli(cls, args=args, config=TYRO_CONFIG, prog=prog, **kwargs)
+            return tyro.cli(cls, args=args, config=TYRO_CONFIG, prog=prog, registry=REGISTRY, **kwargs)
     except _Rejected as e:
         raise UsageError(str(e)) from None
     except SystemExit as e:

@@ -9,7 +9,7 @@ import numpy as np
 from mjx_landing import constants as C
 from mjx_landing.evaluation import video
 from mjx_landing.evaluation.config import EvalConfig
-from mjx_landing.task.config import EnvConfig, check_ranges, check_task
+from mjx_landing.task.config import TASKS_SYNTAX, EnvConfig, check_ranges, check_task, tasks_from_text
 
 SINGLE_CONDITION_FLAGS = ("start_radius", "start_elevation", "start_azimuth", "motor_tau", "video")
 """eval.py's flags that set one condition, which a --suite sets for each of its own."""
@@ -20,27 +20,17 @@ class EvalInputError(ValueError):
 
 
 def parse_tasks(text: str | None) -> list[tuple[float, float]]:
-    """Parses "v,w;v,w"; None gives the training tasks plus the unseen task."""
+    """Parses --tasks (``tasks_from_text``); None gives the training tasks plus the unseen task."""
     if text is None:
         return [*C.TRAINING_TASKS, C.UNSEEN_TASK]
-    tasks = []
-    for item in text.split(";"):
-        if not item.strip():
-            continue
-        parts = item.split(",")
-        try:
-            v, w = (float(x) for x in parts)
-        except ValueError:
-            raise EvalInputError(
-                f"malformed task {item.strip()!r} in --tasks: expected \"speed,turn_rate;...\""
-            ) from None
-        try:
+    try:
+        tasks = list(tasks_from_text(text))
+        for v, w in tasks:
             check_task(v, w)
-        except ValueError as e:
-            raise EvalInputError(str(e)) from None
-        tasks.append((v, w))
+    except ValueError as e:
+        raise EvalInputError(str(e)) from None
     if not tasks:
-        raise EvalInputError("--tasks holds no task: expected \"speed,turn_rate;...\"")
+        raise EvalInputError(f"--tasks holds no task: expected {TASKS_SYNTAX}")
     return tasks
 
 

@@ -56,7 +56,8 @@ class EnvConfig:
     """gamma of the shaping F = gamma Phi(t) - Phi(t-1); None: the discount of the PPO
     that trains with it (``shaping_discount_of``)."""
     tasks: tuple[tuple[float, float], ...] = C.TRAINING_TASKS
-    """(speed m/s, turn rate rad/s) of each training task, balanced across environments."""
+    """(speed m/s, turn rate rad/s) of each training task, balanced across environments;
+    written as eval.py's --tasks: "0.1,0;0.2,0.5"."""
     task_jitter: tuple[float, float] = (0.0, 0.0)
     """Half-widths (m/s, rad/s) of a uniform perturbation of each training environment's
     task, drawn once per environment and kept (the UGV drives it, the policy observes it);
@@ -180,6 +181,29 @@ def check_task(v, w, flag: str = "--tasks") -> None:
                          f"+-{C.HUSKY_MAX_SPEED:g} m/s, turn rate within +-{MAX_TURN_RATE:.2f} rad/s")
 
 
+TASKS_SYNTAX = '"speed,turn_rate;..." (m/s, rad/s), or the numbers alone: "v w v w"'
+"""How train.py's and eval.py's --tasks are written (``tasks_from_text``)."""
+
+
+def tasks_from_text(text: str) -> tuple[tuple[float, float], ...]:
+    """Tasks as both command lines take them: "v,w;v,w" (';' or spaces between tasks) or
+    the numbers alone, "v w v w". ValueError names the item that is not two numbers;
+    ranges are ``check_task``'s."""
+    if "," in text:
+        items = text.replace(";", " ").split()
+    else:
+        numbers = text.replace(";", " ").split()
+        items = [" ".join(numbers[i:i + 2]) for i in range(0, len(numbers), 2)]
+    tasks = []
+    for item in items:
+        try:
+            v, w = (float(x) for x in item.replace(",", " ").split())
+        except ValueError:
+            raise ValueError(f"malformed task {item!r} in --tasks: expected {TASKS_SYNTAX}") from None
+        tasks.append((v, w))
+    return tuple(tasks)
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -238,7 +262,7 @@ def _check_scalars(c: EnvConfig) -> None:
 
 def _check_tasks(c: EnvConfig) -> None:
     if not c.tasks:
-        raise ValueError("--tasks holds no task: give speed and turn rate pairs, e.g. --tasks 0.1 0 0.2 0.5")
+        raise ValueError('--tasks holds no task: give speed and turn rate pairs, e.g. --tasks "0.1,0;0.2,0.5"')
     for task in c.tasks:
         if len(task) != 2:
             raise ValueError(f"--tasks must be speed and turn rate pairs, got {task}")
