@@ -1,26 +1,23 @@
 """Shared test setup: JAX on CPU, a persistent compilation cache, session-wide physics.
 
-The compilation cache lives at a fixed folder (``~/.cache/mjx_landing/jax-tests``, or
-``$MJX_LANDING_TEST_CACHE``) so that a second run of the suite, and a CI job that keeps
-that folder, skips most of XLA's compile time. It is switched on here, never when the
-library is imported. The suite runs on CPU unless ``JAX_PLATFORMS`` says otherwise.
+The compilation cache lives at a fixed folder (``tests/compile_cache.py``) so that a
+second run of the suite, and a CI job that keeps that folder, skips most of XLA's compile
+time; the training subprocesses of the tests share it. It is switched on here, never when
+the library is imported. The suite runs on CPU unless ``JAX_PLATFORMS`` says otherwise.
 """
 
 import os
-import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402  (after JAX_PLATFORMS)
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
+from compile_cache import CACHE_DIR  # noqa: E402  (tests/ is on sys.path)
 from mujoco import mjx  # noqa: E402
 
 from mjx_landing.sim import plant as P  # noqa: E402
 
-CACHE_DIR = pathlib.Path(
-    os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")
-).expanduser()
 CACHE_DIR.mkdir(parents=True, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(CACHE_DIR))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -13,10 +13,11 @@ import signal
 import subprocess
 import sys
 
+from compile_cache import CACHE  # tests/ is on sys.path
+
 from mjx_landing.training import checkpoints
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
 # smoke preset: 18 envs x 5 steps x 2 unrolls = 180 env steps per training step; its 20-step
 # episodes end after 2 training steps, so an evaluation finishes every 360 steps: the

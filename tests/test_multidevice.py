@@ -24,6 +24,7 @@ import jax
 import numpy as np
 import pytest
 from assertions import assert_one_error_line  # tests/ is on sys.path
+from compile_cache import CACHE
 
 from mjx_landing.bench import sweep
 from mjx_landing.cli import bench as bench_cli
@@ -33,7 +34,6 @@ from mjx_landing.training import checkpoints, hosts, loop
 from mjx_landing.training.config import PRESETS, TrainConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-TEST_CACHE = os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")
 
 
 def run_script(*args, env=None, timeout=900):
@@ -55,7 +55,7 @@ def test_smoke_training_on_two_devices_writes_a_loadable_policy(tmp_path):
     out = tmp_path / "run"
     proc = run_script("train.py", "--preset", "smoke", "--num-envs", "18", "--batch-size", "18",
                       "--num-minibatches", "2", "--devices", "2", "--progress-seconds", "0",
-                      "--out", str(out), "--compile-cache", TEST_CACHE, env=two_host_devices())
+                      "--out", str(out), "--compile-cache", CACHE, env=two_host_devices())
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "training on 2 cpu device(s), 18 envs + 10 evaluation envs" in proc.stdout, proc.stdout
     policy = inference.load_policy(out / "policy.npz", expected_observation_size=8)
@@ -182,7 +182,7 @@ def test_other_processes_write_nothing(tmp_path, monkeypatch):
     file: no run folder, config, metrics, policy, checkpoint, summary or TensorBoard."""
     monkeypatch.setattr(hosts, "is_lead", lambda: False)
     out = tmp_path / "run"
-    cfg = dataclasses.replace(PRESETS["smoke"], out=str(out), compile_cache=TEST_CACHE, tensorboard=True,
+    cfg = dataclasses.replace(PRESETS["smoke"], out=str(out), compile_cache=CACHE, tensorboard=True,
                               checkpoint_every=0.000001)
     stream = io.StringIO()
     result = loop.train(cfg, stream=stream)

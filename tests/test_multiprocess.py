@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from compile_cache import CACHE  # tests/ is on sys.path
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMOKE = ["--preset", "smoke", "--num-envs", "18", "--batch-size", "18", "--num-minibatches", "2",
@@ -32,20 +33,15 @@ def train(*args, **extra) -> subprocess.Popen:
                             start_new_session=True)
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("compile-cache"))
-
-
 def params(run: pathlib.Path) -> dict:
     with np.load(run / "policy.npz") as f:
         return {k: f[k] for k in f.files if f[k].dtype.kind == "f"}
 
 
 @pytest.mark.slow
-def test_two_processes_train_what_one_process_on_two_devices_trains(tmp_path, cache):
+def test_two_processes_train_what_one_process_on_two_devices_trains(tmp_path):
     two, one = tmp_path / "two", tmp_path / "one"
-    flags = [*SMOKE, "--compile-cache", cache]
+    flags = [*SMOKE, "--compile-cache", CACHE]
     procs = [train("--local-processes", "2", *flags, "--out", str(two)),
              train(*flags, "--devices", "2", "--out", str(one),
                    XLA_FLAGS="--xla_force_host_platform_device_count=2")]
@@ -85,9 +81,9 @@ def children(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
-def test_sigterm_saves_one_checkpoint_and_two_processes_resume_from_it(tmp_path, cache):
+def test_sigterm_saves_one_checkpoint_and_two_processes_resume_from_it(tmp_path):
     run = tmp_path / "run"
-    flags = [*SMOKE, "--num-timesteps", "1000000", "--compile-cache", cache]
+    flags = [*SMOKE, "--num-timesteps", "1000000", "--compile-cache", CACHE]
     job = train("--local-processes", "2", *flags, "--out", str(run))
     wait_for(job, "training episodes")
     job.send_signal(signal.SIGTERM)
@@ -113,10 +109,13 @@ def test_sigterm_saves_one_checkpoint_and_two_processes_resume_from_it(tmp_path,
 
 
 @pytest.mark.slow
-def test_a_killed_process_ends_the_job_with_one_line_naming_it(tmp_path, cache):
-    job = train("--local-processes", "2", *SMOKE, "--num-timesteps", "1000000", "--compile-cache", cache,
+def test_a_killed_process_ends_the_job_with_one_line_naming_it(tmp_path):
+    job = train("--local-processes", "2", *SMOKE, "--num-timesteps", "1000000", "--compile-cache", CACHE,
                 "--out", str(tmp_path / "run"))
-    wait_for(job, "training episodes")
+    # Killed once both processes have joined and compile: the launcher, not the training step,
+    # notices a dead process. (Waiting for training would add process 1's cold compile, ~50 s
+    # here: on a CPU the compile cache serves process 0 alone, docs/cluster.md.)
+    wait_for(job, "compiling the training program")
     os.kill(children(job.pid)[1], signal.SIGKILL)
     t = time.time()
     _, err = job.communicate(timeout=90)

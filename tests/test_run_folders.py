@@ -16,11 +16,11 @@ import sys
 import time
 
 import pytest
+from compile_cache import CACHE  # tests/ is on sys.path
 
 from mjx_landing.training import checkpoints
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-CACHE = str(pathlib.Path(os.environ.get("MJX_LANDING_TEST_CACHE", "~/.cache/mjx_landing/jax-tests")).expanduser())
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
 SHORT = ("--preset", "smoke", "--num-timesteps", "360", "--compile-cache", CACHE)  # two training steps
 RUN_FILES = {"config.json", "metrics.jsonl", "policy.npz", "summary.json", "report.png", "checkpoints",
