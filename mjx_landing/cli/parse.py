@@ -15,7 +15,7 @@ import sys
 import tyro
 from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec, PrimitiveTypeInfo
 
-from mjx_landing.task.config import tasks_from_text
+from mjx_landing.task.config import TaskList, tasks_from_text
 from mjx_landing.training import stop_request
 
 TYRO_CONFIG = (tyro.conf.OmitArgPrefixes,)
@@ -24,8 +24,6 @@ INTERRUPTED = stop_request.exit_status(signal.SIGINT)  # 130, as shells report a
 
 REGISTRY = ConstructorRegistry()
 """How tyro reads the types whose command-line form is ours."""
-
-TaskList = tuple[tuple[float, float], ...]
 
 
 @REGISTRY.primitive_rule

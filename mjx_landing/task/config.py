@@ -10,6 +10,10 @@ import math
 from mjx_landing import constants as C
 
 
+TaskList = tuple[tuple[float, float], ...]
+"""(speed m/s, turn rate rad/s) of each task; cli/parse.py reads it from the command line."""
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """The landing task (paper Sec. IV-V; the numbers it leaves open are our choices)."""
@@ -55,7 +59,7 @@ class EnvConfig:
     shaping_discount: float | None = None
     """gamma of the shaping F = gamma Phi(t) - Phi(t-1); None: the discount of the PPO
     that trains with it (``shaping_discount_of``)."""
-    tasks: tuple[tuple[float, float], ...] = C.TRAINING_TASKS
+    tasks: TaskList = C.TRAINING_TASKS
     """(speed m/s, turn rate rad/s) of each training task, balanced across environments;
     written as eval.py's --tasks: "0.1,0;0.2,0.5"."""
     task_jitter: tuple[float, float] = (0.0, 0.0)
@@ -185,7 +189,7 @@ TASKS_SYNTAX = '"speed,turn_rate;..." (m/s, rad/s), or the numbers alone: "v w v
 """How train.py's and eval.py's --tasks are written (``tasks_from_text``)."""
 
 
-def tasks_from_text(text: str) -> tuple[tuple[float, float], ...]:
+def tasks_from_text(text: str) -> TaskList:
     """Tasks as both command lines take them: "v,w;v,w" (';' or spaces between tasks) or
     the numbers alone, "v w v w". ValueError names the item that is not two numbers;
     ranges are ``check_task``'s."""
