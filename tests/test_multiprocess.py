@@ -38,31 +38,6 @@ def params(run: pathlib.Path) -> dict:
         return {k: f[k] for k in f.files if f[k].dtype.kind == "f"}
 
 
-@pytest.mark.slow
-def test_two_processes_train_what_one_process_on_two_devices_trains(tmp_path):
-    two, one = tmp_path / "two", tmp_path / "one"
-    flags = [*SMOKE, "--compile-cache", CACHE]
-    procs = [train("--local-processes", "2", *flags, "--out", str(two)),
-             train(*flags, "--devices", "2", "--out", str(one),
-                   XLA_FLAGS="--xla_force_host_platform_device_count=2")]
-    outs = [p.communicate(timeout=900) for p in procs]
-    for p, (out, err) in zip(procs, outs):
-        assert p.returncode == 0, err[-3000:]
-    assert "process 1 of 2: training on 1 local cpu device(s)" in outs[0][0]
-    assert sorted(os.listdir(two)) == sorted(os.listdir(one))  # one run folder, written once
-    a, b = params(two), params(one)
-    assert a.keys() == b.keys() and a
-    # Same keys per device, same tasks per device, same reductions: the same numbers.
-    assert max(float(np.max(np.abs(a[k] - b[k]))) for k in a) <= 1e-5
-    rows = [json.loads(line) for line in (two / "metrics.jsonl").read_text().splitlines()]
-    # 10 evaluation environments, 5 on each process: each task's one episode counted once.
-    for row in rows:
-        assert [row[f"eval/task{i}/episodes"] for i in range(9)] + [row["eval/unseen/episodes"]] == [1.0] * 10
-    assert rows == [json.loads(line) | {"elapsed_s": r["elapsed_s"], "eval/seconds": r["eval/seconds"],
-                                        "training/sps": r["training/sps"]}
-                    for line, r in zip((one / "metrics.jsonl").read_text().splitlines(), rows)]
-
-
 def wait_for(proc: subprocess.Popen, text: str, timeout: float = 600) -> str:
     """Lines of ``proc``'s stdout up to the first holding ``text``."""
     seen, deadline = [], time.time() + timeout
@@ -81,31 +56,53 @@ def children(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
-def test_sigterm_saves_one_checkpoint_and_two_processes_resume_from_it(tmp_path):
-    run = tmp_path / "run"
-    flags = [*SMOKE, "--num-timesteps", "1000000", "--compile-cache", CACHE]
-    job = train("--local-processes", "2", *flags, "--out", str(run))
-    wait_for(job, "training episodes")
+def test_two_processes_train_what_one_process_on_two_devices_trains_and_resume_after_sigterm(tmp_path):
+    """As a cluster job meets them: two processes train what one process on two devices
+    trains; SIGTERM saves one checkpoint; a resume with another process count is refused;
+    the two processes resume the run and continue its count. One test, not two: on a CPU
+    every start of process 1 compiles cold (about 50 s here; docs/cluster.md)."""
+    two, one = tmp_path / "two", tmp_path / "one"
+    job = train("--local-processes", "2", *SMOKE, "--num-timesteps", "1000000", "--compile-cache", CACHE,
+                "--out", str(two))
+    assert "process 1 of 2: training on 1 local cpu device(s)" in wait_for(job, "training episodes")
     job.send_signal(signal.SIGTERM)
     t = time.time()
     _, err = job.communicate(timeout=60)
     assert job.returncode == 143, err[-3000:]
     assert time.time() - t < 30
-    saved = sorted((run / "checkpoints").iterdir())
+    saved = sorted((two / "checkpoints").iterdir())
     assert len(saved) == 1, saved
-    step = json.loads((run / "summary.json").read_text())["steps"]
+    step = json.loads((two / "summary.json").read_text())["steps"]
     assert step > 0
-    alone = train("--resume", str(run), "--num-timesteps", str(step + 720))
+    stopped, rows = params(two), (two / "metrics.jsonl").read_text().splitlines()
+    alone = train("--resume", str(two), "--num-timesteps", str(step + 720))
     _, err = alone.communicate(timeout=300)
     assert alone.returncode == 2
     assert err.strip().splitlines() == [
         "error: the run trained on 2 device(s) in 2 process(es); this resume has 1 in 1: resume it "
         "with the same --local-processes / --num-processes and --devices"]
-    again = train("--local-processes", "2", "--resume", str(run), "--num-timesteps", str(step + 720))
-    out, err = again.communicate(timeout=600)
-    assert again.returncode == 0, err[-3000:]
-    assert f"(step {step:,})" in out, out
-    assert json.loads((run / "summary.json").read_text())["steps"] == step + 720
+    procs = [train("--local-processes", "2", "--resume", str(two), "--num-timesteps", str(step + 720)),
+             train(*SMOKE, "--num-timesteps", str(step), "--compile-cache", CACHE, "--devices", "2",
+                   "--out", str(one), XLA_FLAGS="--xla_force_host_platform_device_count=2")]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    assert f"(step {step:,})" in outs[0][0], outs[0][0]
+    assert json.loads((two / "summary.json").read_text())["steps"] == step + 720
+    assert sorted(os.listdir(two)) == sorted(os.listdir(one))  # one run folder, written once
+    # The first `step` steps, both ways. Same keys per device, same tasks per device, same
+    # reductions: the same numbers.
+    b = params(one)
+    assert stopped.keys() == b.keys() and b
+    assert max(float(np.max(np.abs(stopped[k] - b[k]))) for k in b) <= 1e-5
+    rows, rows_one = [json.loads(line) for line in rows], [json.loads(line) for line in
+                                                           (one / "metrics.jsonl").read_text().splitlines()]
+    assert rows and len(rows_one) >= len(rows)
+    # 10 evaluation environments, 5 on each process: each task's one episode counted once.
+    for row in rows:
+        assert [row[f"eval/task{i}/episodes"] for i in range(9)] + [row["eval/unseen/episodes"]] == [1.0] * 10
+    timing = ("elapsed_s", "eval/seconds", "training/sps")
+    assert rows == [o | {k: r[k] for k in timing} for o, r in zip(rows_one, rows)]
 
 
 @pytest.mark.slow
