@@ -74,7 +74,7 @@ def test_two_processes_train_what_one_process_on_two_devices_trains_and_resume_a
     assert len(saved) == 1, saved
     step = json.loads((two / "summary.json").read_text())["steps"]
     assert step > 0
-    stopped, rows = params(two), (two / "metrics.jsonl").read_text().splitlines()
+    stopped, stopped_rows = params(two), (two / "metrics.jsonl").read_text().splitlines()
     alone = train("--resume", str(two), "--num-timesteps", str(step + 720))
     _, err = alone.communicate(timeout=300)
     assert alone.returncode == 2
@@ -95,8 +95,8 @@ def test_two_processes_train_what_one_process_on_two_devices_trains_and_resume_a
     b = params(one)
     assert stopped.keys() == b.keys() and b
     assert max(float(np.max(np.abs(stopped[k] - b[k]))) for k in b) <= 1e-5
-    rows, rows_one = [json.loads(line) for line in rows], [json.loads(line) for line in
-                                                           (one / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in stopped_rows]
+    rows_one = [json.loads(line) for line in (one / "metrics.jsonl").read_text().splitlines()]
     assert rows and len(rows_one) >= len(rows)
     # 10 evaluation environments, 5 on each process: each task's one episode counted once.
     for row in rows:
