@@ -1,7 +1,8 @@
 """Two training processes on one CPU machine, joined through jax.distributed (gloo
-collectives on 127.0.0.1), as a cluster's hosts are: the run they train equals one
-process's on two devices; SIGTERM, a killed process and a missing one end the job
-in bounded time with one line.
+collectives on 127.0.0.1), as a cluster's hosts are: up to a SIGTERM, the run they train
+equals one process's on two devices (a resume on several hosts draws its environments
+afresh); SIGTERM, a killed process and a missing one end the job in bounded time with
+one line.
 """
 
 import json
