@@ -24,7 +24,7 @@ STEP = 32 * 4 * 10  # env steps per update
 
 @pytest.mark.slow
 def test_success_rises_from_near_zero_to_a_clear_majority(tmp_path):
-    from smoke_runs import CACHE
+    from compile_cache import CACHE
 
     # 64 evaluation episodes: a 90 % target needs 61 of them (the stop rule's test)
     cfg = TrainConfig(env=TASK, ppo=PPO, out=str(tmp_path / "run"), eval_episodes=64, target_success=0.9,

@@ -8,7 +8,6 @@ second SIGTERM crashes nothing, and the folder is resumable or empty.
 """
 
 import hashlib
-import os
 import pathlib
 import signal
 import subprocess
@@ -17,11 +16,10 @@ import time
 
 import pytest
 from compile_cache import CACHE  # tests/ is on sys.path
+from smoke_runs import ENV, ROOT
 
 from mjx_landing.training import checkpoints
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
 SHORT = ("--preset", "smoke", "--num-timesteps", "360", "--compile-cache", CACHE)  # two training steps
 RUN_FILES = {"config.json", "metrics.jsonl", "policy.npz", "summary.json", "report.png", "checkpoints",
              "train.log", ".lock"}

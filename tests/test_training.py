@@ -165,7 +165,7 @@ NEAR_BOUNDARY = ["--preset", "smoke", "--boundary", "1.0", "--progress-seconds",
 
 
 def short_run(tmp_path, name, *flags):
-    from smoke_runs import CACHE
+    from compile_cache import CACHE
 
     out = tmp_path / name
     rc = cli_main([*NEAR_BOUNDARY, *flags, "--out", str(out), "--compile-cache", CACHE])
@@ -215,7 +215,7 @@ SCRIPTED = ["--preset", "smoke", "--progress-seconds", "0", "--eval-episodes", "
 
 def scripted_run(tmp_path, name, *tasks):
     from scripted_env import ScriptedOutcomeEnv
-    from smoke_runs import CACHE
+    from compile_cache import CACHE
 
     out = tmp_path / name
     with pytest.MonkeyPatch.context() as mp:
