@@ -211,6 +211,28 @@ def test_time_limit_is_a_truncation_not_a_termination():
     assert np.all(done[400] == 0), "the auto-reset did not start a new episode"
 
 
+def test_staggered_starts_spread_the_first_time_limits_and_then_keep_the_full_one():
+    limit, n = 8, 64
+    env = LandingEnv(EnvConfig(episode_length=limit, tasks=((0.0, 0.0),)))  # a parked UGV
+    wrapped = wrappers.wrap_for_training(env, episode_length=limit, staggered=True)
+    s = wrapped.reset(jax.random.split(jax.random.PRNGKey(0), n))
+    start = np.asarray(s.info["steps"]).astype(int)  # (n,)
+    assert start.min() >= 0 and start.max() < limit and len(np.unique(start)) >= limit // 2
+    np.testing.assert_array_equal(np.asarray(s.info["policy_step"]), 0)  # the env's own clock starts at 0
+
+    def body(s, _):
+        s = wrapped.step(s, jnp.zeros((n, 3)))  # hover: only the time limit ends an episode
+        return s, (s.done, s.info["truncation"])
+
+    _, (done, trunc) = jax.jit(lambda s: jax.lax.scan(body, s, None, length=2 * limit))(s)
+    done, trunc = np.asarray(done), np.asarray(trunc)  # (2 * limit, n)
+    first = done.argmax(axis=0) + 1  # the policy step that ended each first episode
+    np.testing.assert_array_equal(first, limit - start)
+    np.testing.assert_array_equal(trunc[first - 1, np.arange(n)], 1)
+    again = (done * np.arange(1, 2 * limit + 1)[:, None]).max(axis=0)  # the last ending
+    np.testing.assert_array_equal(again, first + limit)  # the next episode lasts the whole limit
+
+
 @pytest.mark.parametrize("n", [2048, 100])
 def test_balanced_task_assignment(n):
     counts = np.bincount(np.asarray(wrappers.balanced_task_indices(n, 9)), minlength=9)

@@ -285,6 +285,19 @@ def test_the_robust_preset_judges_under_its_training_conditions_the_default_unde
     assert PRESETS["robust"].eval_conditions == "training" and PRESETS["default"].eval_conditions == "nominal"
 
 
+def test_staggered_starts_stagger_the_training_batch_not_the_evaluation():
+    import dataclasses
+
+    smoke = PRESETS["smoke"]
+    for staggered in (False, True):
+        cfg = dataclasses.replace(smoke, ppo=dataclasses.replace(smoke.ppo, staggered_starts=staggered))
+        _, train_env, judge = prepare.environments(cfg)
+        keys = jax.random.split(jax.random.PRNGKey(1), 32)
+        steps = np.asarray(jax.jit(train_env.reset)(keys).info["steps"])
+        assert (len(np.unique(steps)) > 1) == staggered and steps.max() < cfg.env.episode_length
+        np.testing.assert_array_equal(np.asarray(jax.jit(judge.reset)(keys).info["steps"]), 0)
+
+
 def test_at_the_default_size_evaluation_rows_and_a_checkpoint_are_small():
     """From the loop state's shapes at the default preset (8 192 envs): the evaluation's
     rows, one episode each (960: an evaluation lasts one episode; docs/performance.md,

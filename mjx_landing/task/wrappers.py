@@ -9,6 +9,9 @@
   its environment's task (the one it was assigned, not a command change's) -- or, with a
   ``task_box``, drawing a new one from it.
 
+- ``StaggeredStarts``: the first episode of each environment starts at a random step of the
+  time limit, so the batch's episodes do not end in lockstep.
+
 Everything lives in ``state.info``, so any trainer of the Brax Env API (``reset(rng)``,
 ``step(state, action)``) under ``jit``/``vmap``/``pmap`` gets the randomisation.
 """
@@ -103,9 +106,34 @@ class FreshStartAutoReset(base.Wrapper):
         )
 
 
-def wrap_for_training(env, episode_length: int):
+class StaggeredStarts(base.Wrapper):
+    """Sets the time-limit counter of each environment's first episode (Brax's
+    ``EpisodeWrapper`` ``info["steps"]``) to a uniform draw in [0, episode_length): that
+    episode is truncated sooner, and the batch's episodes end at spread-out steps ever after.
+
+    Without it, once a policy stops crashing every environment times out at the same step,
+    and each unroll of the batch holds the same stretch of every episode (all of them 20
+    steps after the start, then all 20 steps later, ...). The truncation is a time limit to
+    PPO (the value is bootstrapped), and the policy never sees the counter."""
+
+    def __init__(self, env: base.Env, episode_length: int):
+        super().__init__(env)
+        self.episode_length = episode_length
+
+    def reset(self, rng: jax.Array) -> base.State:
+        state = self.env.reset(rng)
+        # fold_in(k, 4): a stream of its own, apart from the reset's, the jitter's and the box's.
+        steps = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 4), (), 0, self.episode_length))(rng)
+        state.info["steps"] = steps.astype(state.info["steps"].dtype)  # (N,)
+        return state
+
+
+def wrap_for_training(env, episode_length: int, staggered: bool = False):
     """The batch the trainer steps: balanced tasks, Brax's episode bookkeeping (time limit,
-    episode metrics), fresh-start auto-reset. (Randomisation lives in the env itself.)"""
+    episode metrics), fresh-start auto-reset, and with ``staggered`` the first episodes'
+    ``StaggeredStarts``. (Randomisation lives in the env itself.)"""
     env = BalancedTaskVmap(env)
     env = brax_training.EpisodeWrapper(env, episode_length, action_repeat=1)
+    if staggered:
+        env = StaggeredStarts(env, episode_length)
     return FreshStartAutoReset(env)

@@ -61,6 +61,10 @@ class PPOConfig:
     """Global gradient-norm clip (None: no clip)."""
     normalize_observations: bool = True
     """Running mean/std normalisation of observations (exported with the policy)."""
+    staggered_starts: bool = False
+    """Start each training environment's first episode at a random step of the time limit
+    (``task.wrappers.StaggeredStarts``), so the batch's episodes do not time out together;
+    the evaluation's episodes start at step 0."""
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layers of the policy and value MLPs (the paper: 2 x 256)."""
     activation: Activation = "relu"

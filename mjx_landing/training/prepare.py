@@ -72,8 +72,8 @@ def environments(cfg: TrainConfig):
     else:
         draws = randomize.nominal(cfg.env)
     judge = landing_env.LandingEnv(judged, physics=env.physics, draws=draws)
-    wrap = lambda e: wrappers.wrap_for_training(e, cfg.env.episode_length)
-    return env, wrap(env), wrap(judge)
+    wrap = lambda e, staggered=False: wrappers.wrap_for_training(e, cfg.env.episode_length, staggered)
+    return env, wrap(env, cfg.ppo.staggered_starts), wrap(judge)
 
 
 def device_info(devices: int) -> dict:
