@@ -24,6 +24,9 @@ from brax.envs.wrappers import training as brax_training
 from mjx_landing.task import randomize
 
 PMAP_AXIS = "i"  # the axis name Brax's PPO pmaps over
+# fold_in numbers of the draws these wrappers make from an environment's reset key k: each
+# a stream of its own, apart from each other and from reset_with_task's split of the same k.
+JITTER_STREAM, BOX_STREAM, STAGGER_STREAM = 2, 3, 4
 
 
 def batch_offset(batch_size: int):
@@ -46,8 +49,8 @@ def jittered_tasks(rng: jax.Array, tasks: jax.Array, jitter) -> jax.Array:
     """``tasks`` (N, 2) plus a uniform draw in [-jitter, +jitter] per column, one key per
     row (``rng`` (N, key)); jitter (2,) in (m/s, rad/s)."""
     half = jnp.asarray(jitter, dtype=tasks.dtype)  # (2,)
-    # fold_in(k, 2): a stream of its own, apart from reset_with_task's split of the same k.
-    draw = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 2), (2,), minval=-1.0))(rng)
+    unit = lambda k: jax.random.uniform(jax.random.fold_in(k, JITTER_STREAM), (2,), minval=-1.0)
+    draw = jax.vmap(unit)(rng)  # (N, 2)
     return tasks + half * draw  # (N, 2)
 
 
@@ -57,8 +60,7 @@ def episode_tasks(env, rng: jax.Array, assigned: jax.Array) -> jax.Array:
     box = env.config.task_box
     if box is None:
         return assigned
-    # fold_in(k, 3): a stream of its own, apart from reset_with_task's split and the jitter.
-    return jax.vmap(lambda k: randomize.box_task(jax.random.fold_in(k, 3), box))(rng)
+    return jax.vmap(lambda k: randomize.box_task(jax.random.fold_in(k, BOX_STREAM), box))(rng)
 
 
 class BalancedTaskVmap(base.Wrapper):
@@ -122,8 +124,8 @@ class StaggeredStarts(base.Wrapper):
 
     def reset(self, rng: jax.Array) -> base.State:
         state = self.env.reset(rng)
-        # fold_in(k, 4): a stream of its own, apart from the reset's, the jitter's and the box's.
-        steps = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 4), (), 0, self.episode_length))(rng)
+        draw = lambda k: jax.random.randint(jax.random.fold_in(k, STAGGER_STREAM), (), 0, self.episode_length)
+        steps = jax.vmap(draw)(rng)
         state.info["steps"] = steps.astype(state.info["steps"].dtype)  # (N,)
         return state
 
