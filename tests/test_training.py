@@ -1,6 +1,7 @@
 """Training end to end: the npz export against Brax's inference, the stop at a target,
 evaluation that ends with its episodes, and programs built once."""
 
+import dataclasses
 import json
 import re
 import os
@@ -286,8 +287,6 @@ def test_the_robust_preset_judges_under_its_training_conditions_the_default_unde
 
 
 def test_staggered_starts_stagger_the_training_batch_not_the_evaluation():
-    import dataclasses
-
     smoke = PRESETS["smoke"]
     for staggered in (False, True):
         cfg = dataclasses.replace(smoke, ppo=dataclasses.replace(smoke.ppo, staggered_starts=staggered))

@@ -72,8 +72,9 @@ def environments(cfg: TrainConfig):
     else:
         draws = randomize.nominal(cfg.env)
     judge = landing_env.LandingEnv(judged, physics=env.physics, draws=draws)
-    wrap = lambda e, staggered=False: wrappers.wrap_for_training(e, cfg.env.episode_length, staggered)
-    return env, wrap(env, cfg.ppo.staggered_starts), wrap(judge)
+    limit = cfg.env.episode_length
+    return (env, wrappers.wrap_for_training(env, limit, cfg.ppo.staggered_starts),
+            wrappers.wrap_for_training(judge, limit))
 
 
 def device_info(devices: int) -> dict:
