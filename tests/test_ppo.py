@@ -8,6 +8,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from brax.training.acme import running_statistics, specs
 from toy_env import CountdownEnv, ToyConfig
 
 from mjx_landing.task import wrappers
@@ -112,3 +113,41 @@ def test_the_learning_rate_schedule_runs_linearly_to_its_final_value_and_reaches
     assert any(not np.array_equal(a, b) for a, b in zip(params(moved), before, strict=True))
     for a, b in zip(params(still), before, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _first_actions(nets, policy_params, obs):
+    """The tanh-normal's loc and std (before tanh) the policy gives ``obs`` (N, O)."""
+    normaliser = running_statistics.init_state(specs.Array((obs.shape[-1],), np.float32))
+    dist = nets.parametric_action_distribution.create_dist(nets.policy_network.apply(normaliser, policy_params, obs))
+    return np.asarray(dist.loc), np.asarray(dist.scale)  # (N, A) each
+
+
+def test_an_initial_action_std_starts_every_seed_from_the_same_actions():
+    """Brax's draw gives each seed its own first actions (a std that varies several-fold from
+    state to state, a mean offset); ``initial_action_std`` starts every seed, in every state,
+    at mean ~0 and that std; None keeps Brax's draw exactly, and the init stage applies it."""
+    p = dataclasses.replace(P, hidden_sizes=(32, 32))
+    nets = ppo.make_networks(8, 3, p)
+    obs = 3.0 * jax.random.normal(jax.random.PRNGKey(7), (512, 8))  # (N, O)
+    brax_means = []
+    for seed in range(4):
+        key = jax.random.PRNGKey(seed)
+        drawn = nets.policy_network.init(key)
+        assert jax.tree.all(jax.tree.map(np.array_equal, ppo.init_policy(nets, key, None), drawn))
+        loc, std = _first_actions(nets, drawn, obs)
+        assert std.max() / std.min() > 3.0
+        brax_means.append(std.mean())
+        loc, std = _first_actions(nets, ppo.init_policy(nets, key, 0.7), obs)
+        np.testing.assert_allclose(std, 0.7, atol=0.05)
+        assert np.abs(loc).max() < 0.15
+    assert max(brax_means) - min(brax_means) > 0.05
+
+    wrap = lambda env: wrappers.wrap_for_training(env, LIMIT)
+    started = ppo.make_programs(wrap(CountdownEnv(ToyConfig(tasks=((0.3, 0.0),)))),
+                                wrap(CountdownEnv(ToyConfig(tasks=EVAL_TASKS))),
+                                dataclasses.replace(P, initial_action_std=0.7), num_envs=4, num_eval_envs=6,
+                                num_eval_tasks=3, eval_episodes=2, devices=1)
+    state = started.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
+    assert last["bias"].shape == (6,)  # loc, then std, of 3 actions
+    np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)

@@ -27,6 +27,8 @@ NONFINITE_TRAIN = {
     "clipping nan": (["--clipping-epsilon", "nan"], "--clipping-epsilon must be a positive number, got nan"),
     "gae lambda above 1": (["--gae-lambda", "1.5"], "--gae-lambda must be in [0, 1], got 1.5"),
     "grad norm nan": (["--max-grad-norm", "nan"], "--max-grad-norm must be a positive number"),
+    "initial action std 0": (["--initial-action-std", "0"],
+                             "--initial-action-std must be a positive number (or None), got 0.0"),
     "reward k nan": (["--reward-k", "nan"], "--reward-k must be a number in"),
     "r dock inf": (["--r-dock", "inf"], "--r-dock must be a positive number, got inf"),
     "shaping k negative": (["--shaping-k", "-1"], "--shaping-k must be a number in [0, inf]"),
