@@ -136,8 +136,8 @@ def make_networks(observation_size: int, action_size: int, p: PPOConfig) -> ppo_
 
 LAST_LAYER_SCALE = 0.01
 """Factor on the policy's last-layer weights under ``initial_action_std``: small, so that the
-state barely moves the first actions (Andrychowicz et al. 2021, "What matters in on-policy
-reinforcement learning?", found this start among the choices that matter most)."""
+state barely moves the first actions (the start Andrychowicz et al. 2021, "What matters in
+on-policy reinforcement learning?", recommend)."""
 
 
 def init_policy(nets: ppo_networks.PPONetworks, key, initial_action_std: float | None):
