@@ -71,10 +71,10 @@ class PPOConfig:
     """Hidden activation (relu: the paper)."""
     initial_action_std: float | None = None
     """None: every policy layer starts as Brax draws it (lecun-uniform), so the first actions'
-    mean and spread depend on the seed (mean std before tanh 0.57-0.80 over seeds 0-7, and
-    0.04-2.7 from state to state). A number: the last layer's weights start 100 times smaller
-    and its bias sets this std (before tanh), so every seed starts in every state from actions
-    of mean about 0 and this spread (docs/performance.md, "The policy's first actions")."""
+    mean and spread depend on the seed. A number in (0, 10]: the last layer's weights start 100
+    times smaller and its bias sets this std (before tanh; past 10 tanh saturates), so every
+    seed starts in every state from actions of mean about 0 and this spread
+    (docs/performance.md, "The policy's first actions")."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -97,8 +97,8 @@ def _check_ppo_numbers(p) -> None:
     if p.max_grad_norm is not None and not (_finite(p.max_grad_norm) and p.max_grad_norm > 0):
         raise ConfigError(f"--max-grad-norm must be a positive number (or None), got {p.max_grad_norm}")
     std = p.initial_action_std
-    if std is not None and not (_finite(std) and std > 0):
-        raise ConfigError(f"--initial-action-std must be a positive number (or None), got {std}")
+    if std is not None and not (_finite(std) and 0 < std <= 10):
+        raise ConfigError(f"--initial-action-std must be a number in (0, 10] (or None), got {std}")
     if p.activation not in ACTIVATIONS:
         raise ConfigError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {p.activation!r}")
 
