@@ -21,11 +21,11 @@ P = PPOConfig(num_envs=4, unroll_length=2, batch_size=4, num_minibatches=1, num_
               hidden_sizes=(8,))  # one unroll of 2 policy steps per training step
 
 
-def make_programs(eval_episodes: int):
+def make_programs(eval_episodes: int, p: PPOConfig = P):
     """6 evaluation rows, 2 of each of the 3 tasks, sharing ``eval_episodes`` a task."""
     wrap = lambda env: wrappers.wrap_for_training(env, LIMIT)
     return ppo.make_programs(wrap(CountdownEnv(ToyConfig(tasks=((0.3, 0.0),)))),
-                             wrap(CountdownEnv(ToyConfig(tasks=EVAL_TASKS))), P,
+                             wrap(CountdownEnv(ToyConfig(tasks=EVAL_TASKS))), p,
                              num_envs=4, num_eval_envs=6, num_eval_tasks=3, eval_episodes=eval_episodes,
                              devices=1)
 
@@ -142,11 +142,7 @@ def test_an_initial_action_std_starts_every_seed_from_the_same_actions():
         assert np.abs(loc).max() < 0.15
     assert max(brax_means) - min(brax_means) > 0.05
 
-    wrap = lambda env: wrappers.wrap_for_training(env, LIMIT)
-    started = ppo.make_programs(wrap(CountdownEnv(ToyConfig(tasks=((0.3, 0.0),)))),
-                                wrap(CountdownEnv(ToyConfig(tasks=EVAL_TASKS))),
-                                dataclasses.replace(P, initial_action_std=0.7), num_envs=4, num_eval_envs=6,
-                                num_eval_tasks=3, eval_episodes=2, devices=1)
+    started = make_programs(eval_episodes=2, p=dataclasses.replace(P, initial_action_std=0.7))
     state = started.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
     last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
     assert last["bias"].shape == (6,)  # loc, then std, of 3 actions
