@@ -75,6 +75,11 @@ class PPOConfig:
     times smaller and its bias sets this std (before tanh; past 10 tanh saturates), so every
     seed starts in every state from actions of mean about 0 and this spread
     (docs/performance.md, "The policy's first actions")."""
+    initial_action_mean: tuple[float, ...] | None = None
+    """None: as ``initial_action_std`` says. One number in (-1, 1) per action (offset x, y, z as
+    fractions of the action limit): the last layer starts 100 times smaller and its bias sets
+    this mean (tanh of the loc), so every seed starts in every state from these offsets (a
+    negative z: descending); the std is ``initial_action_std``, or 0.69 unset."""
 
 
 @dataclasses.dataclass(frozen=True)

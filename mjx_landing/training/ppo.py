@@ -135,24 +135,29 @@ def make_networks(observation_size: int, action_size: int, p: PPOConfig) -> ppo_
 
 
 LAST_LAYER_SCALE = 0.01
-"""Factor on the policy's last-layer weights under ``initial_action_std``: small, so that the
-state barely moves the first actions (the start Andrychowicz et al. 2021, "What matters in
-on-policy reinforcement learning?", recommend)."""
+"""Factor on the policy's last-layer weights under ``initial_action_std`` or
+``initial_action_mean``: small, so that the state barely moves the first actions (the start
+Andrychowicz et al. 2021, "What matters in on-policy reinforcement learning?", recommend)."""
 
 
-def init_policy(nets: ppo_networks.PPONetworks, key, initial_action_std: float | None):
-    """The policy's first parameters: Brax's draw, or (``initial_action_std`` set) that draw
-    with the last layer's weights scaled by ``LAST_LAYER_SCALE`` and the bias of its
-    std half at softplus^-1 of the std (Brax's tanh-normal adds a floor of 0.001)."""
+def init_policy(nets: ppo_networks.PPONetworks, key, initial_action_std: float | None,
+                initial_action_mean: tuple[float, ...] | None = None):
+    """The policy's first parameters: Brax's draw, or (either option set) that draw with the
+    last layer's weights scaled by ``LAST_LAYER_SCALE``, the bias of its loc half at
+    atanh of the mean (0 when unset) and that of its std half at softplus^-1 of the std
+    (Brax's zero bias, a std of 0.69, when unset; Brax's tanh-normal adds a floor of 0.001)."""
     params = nets.policy_network.init(key)
-    if initial_action_std is None:
+    if initial_action_std is None and initial_action_mean is None:
         return params
     layers = params["params"]
     last = max(layers, key=lambda name: int(name.rsplit("_", 1)[1]))  # Brax's MLP: hidden_0 ... hidden_L
     kernel, bias = layers[last]["kernel"], layers[last]["bias"]  # (H, 2A), (2A,): loc, then std
     half = bias.shape[-1] // 2
-    raw_std = jnp.log(jnp.expm1(jnp.float32(initial_action_std)))
-    last_layer = {"kernel": kernel * LAST_LAYER_SCALE, "bias": bias.at[:half].set(0.0).at[half:].set(raw_std)}
+    loc = jnp.zeros(half) if initial_action_mean is None else jnp.arctanh(jnp.asarray(initial_action_mean, jnp.float32))
+    bias = bias.at[:half].set(loc)
+    if initial_action_std is not None:
+        bias = bias.at[half:].set(jnp.log(jnp.expm1(jnp.float32(initial_action_std))))
+    last_layer = {"kernel": kernel * LAST_LAYER_SCALE, "bias": bias}
     return {**params, "params": {**layers, last: last_layer}}
 
 
@@ -341,8 +346,8 @@ class _Stages:
     def init(self, local_key, global_key) -> LoopState:
         nets, env = self.nets, self.env
         key_policy, key_value = jax.random.split(global_key)  # the same on every device
-        params = ppo_losses.PPONetworkParams(policy=init_policy(nets, key_policy, self.p.initial_action_std),
-                                             value=nets.value_network.init(key_value))
+        policy = init_policy(nets, key_policy, self.p.initial_action_std, self.p.initial_action_mean)
+        params = ppo_losses.PPONetworkParams(policy=policy, value=nets.value_network.init(key_value))
         obs_spec = specs.Array((env.observation_size,), jnp.dtype("float32"))
         learner = Learner(params, self.optimizer.init(params), running_statistics.init_state(obs_spec))
         key_env, key_eval, key = jax.random.split(local_key, 3)

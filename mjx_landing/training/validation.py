@@ -3,6 +3,7 @@
 
 import math
 
+from mjx_landing import constants as C
 from mjx_landing.policy.inference import ACTIVATIONS
 from mjx_landing.task.config import check_ranges
 from mjx_landing.training import stop_rule
@@ -99,6 +100,10 @@ def _check_ppo_numbers(p) -> None:
     std = p.initial_action_std
     if std is not None and not (_finite(std) and 0 < std <= 10):
         raise ConfigError(f"--initial-action-std must be a number in (0, 10] (or None), got {std}")
+    mean = p.initial_action_mean
+    if mean is not None and not (len(mean) == len(C.ACTION_NAMES) and all(_finite(m) and -1 < m < 1 for m in mean)):
+        raise ConfigError(f"--initial-action-mean must be {len(C.ACTION_NAMES)} numbers in (-1, 1) (offset x, y, z), "
+                          f"got {' '.join(map(str, mean))}")
     if p.activation not in ACTIVATIONS:
         raise ConfigError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {p.activation!r}")
 
