@@ -122,10 +122,11 @@ def _first_actions(nets, policy_params, obs):
     return np.asarray(dist.loc), np.asarray(dist.scale)  # (N, A) each
 
 
-def test_an_initial_action_std_starts_every_seed_from_the_same_actions():
+def test_an_initial_action_std_and_mean_start_every_seed_from_the_same_actions():
     """Brax's draw gives each seed its own first actions (a std that varies several-fold from
     state to state, a mean offset); ``initial_action_std`` starts every seed, in every state,
-    at mean ~0 and that std; None keeps Brax's draw exactly, and the init stage applies it."""
+    at mean ~0 and that std, ``initial_action_mean`` at those offsets; None keeps Brax's draw
+    exactly, and the init stage applies both."""
     p = dataclasses.replace(P, hidden_sizes=(32, 32))
     nets = ppo.make_networks(8, 3, p)
     obs = 3.0 * jax.random.normal(jax.random.PRNGKey(7), (512, 8))  # (N, O)
@@ -141,9 +142,21 @@ def test_an_initial_action_std_starts_every_seed_from_the_same_actions():
         np.testing.assert_allclose(std, 0.7, atol=0.05)
         assert np.abs(loc).max() < 0.15
     assert max(brax_means) - min(brax_means) > 0.05
+    for seed in range(4):  # a mean alone: those offsets, and the std of Brax's zero bias
+        loc, std = _first_actions(nets, ppo.init_policy(nets, jax.random.PRNGKey(seed), None, (0.3, 0.0, -0.5)), obs)
+        np.testing.assert_allclose(np.tanh(loc).mean(axis=0), [0.3, 0.0, -0.5], atol=0.03)
+        assert np.abs(np.tanh(loc) - [0.3, 0.0, -0.5]).max() < 0.15
+        np.testing.assert_allclose(std, np.log(2.0) + 1e-3, atol=0.05)
 
     started = make_programs(eval_episodes=2, p=dataclasses.replace(P, initial_action_std=0.7))
     state = started.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
     last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
     assert last["bias"].shape == (6,)  # loc, then std, of 3 actions
+    np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)
+
+    descending = make_programs(eval_episodes=2, p=dataclasses.replace(P, initial_action_std=0.7,
+                                                                      initial_action_mean=(0.0, 0.0, -0.5)))
+    state = descending.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
+    np.testing.assert_allclose(np.tanh(last["bias"][:3]), [0.0, 0.0, -0.5], atol=1e-6)
     np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)
