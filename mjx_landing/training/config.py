@@ -197,20 +197,24 @@ def train_config_from_dict(data: dict) -> TrainConfig:
     data = dict(data)
     env = env_kwargs_from_json(data.pop("env", {}))
     ppo = dict(data.pop("ppo", {}))
-    if "hidden_sizes" in ppo:
-        ppo["hidden_sizes"] = tuple(ppo["hidden_sizes"])
+    for name in ("hidden_sizes", "initial_action_mean"):  # JSON lists back to the tuples they were
+        if isinstance(ppo.get(name), list):
+            ppo[name] = tuple(ppo[name])
     return build(TrainConfig, {**data, "env": build(EnvConfig, env, "config.json 'env'"),
                                "ppo": build(PPOConfig, ppo, "config.json 'ppo'")}, "config.json")
 
 
 def _default() -> TrainConfig:
-    # Why each value: docs/history.md, "How the default got here". The air near the deck is on: the
-    # shipped policy, trained without it, still lands every task with it (README, Robustness).
+    # Why each value: docs/history.md, "How the default got here" (the first policy descends:
+    # from Brax's draw, a seed whose first policy climbed rarely reached the target). The air
+    # near the deck is on: the shipped policy, trained without it, still lands every task
+    # with it (README, Robustness).
     return TrainConfig(
         env=EnvConfig(shaping_k=0.1, task_jitter=(0.05, math.pi / 8), ground_effect=True,
                       rotor_drag=True, motor_tau=C.CF_MOTOR_TAU),
         ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, batch_size=256,
-                      num_updates_per_batch=8, learning_rate=1e-3, entropy_cost=3e-3),
+                      num_updates_per_batch=8, learning_rate=1e-3, entropy_cost=3e-3,
+                      initial_action_std=0.8, initial_action_mean=(0.0, 0.0, -0.5)),
         target_success=0.95, eval_episodes_per_row=1,
     )
 
