@@ -70,11 +70,12 @@ class PPOConfig:
     activation: Activation = "relu"
     """Hidden activation (relu: the paper)."""
     initial_action_std: float | None = None
-    """None: every policy layer starts as Brax draws it (lecun-uniform), so the first actions'
-    mean and spread depend on the seed. A number in (0, 10]: the last layer's weights start 100
-    times smaller and its bias sets this std (before tanh; past 10 tanh saturates), so every
-    seed starts in every state from actions of mean about 0 and this spread
-    (docs/performance.md, "The policy's first actions")."""
+    """None (and ``initial_action_mean`` None): every policy layer starts as Brax draws it
+    (lecun-uniform), so the first actions' mean and spread depend on the seed. A number in
+    (0, 10]: the last layer's weights start 100 times smaller and its bias sets this std
+    (before tanh; past 10 tanh saturates), so every seed starts in every state from actions of
+    this spread, of mean ``initial_action_mean`` or about 0 (docs/training.md, "The first
+    policy")."""
     initial_action_mean: tuple[float, ...] | None = None
     """None: as ``initial_action_std`` says. One number in (-1, 1) per action (offset x, y, z as
     fractions of the action limit): the last layer starts 100 times smaller and its bias sets
