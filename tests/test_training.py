@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.acme import running_statistics
+from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import networks as ppo_networks
 
 from mjx_landing.cli import train as train_cli
@@ -284,6 +284,25 @@ def test_the_robust_preset_judges_under_its_training_conditions_the_default_unde
     assert np.any(robust.action_delay > 0) and robust.action_delay.max() <= 2
     assert robust.mass_scale.std() > 0 and np.any(robust.change_step < 2**31 - 1)
     assert PRESETS["robust"].eval_conditions == "training" and PRESETS["default"].eval_conditions == "nominal"
+
+
+@pytest.mark.parametrize("preset", ["default", "robust"])
+def test_the_presets_first_policy_descends_from_their_starts_whatever_the_seed(preset):
+    """With Brax's draw a seed's first policy could climb from the start (seed 1's did, and
+    rarely reached the target); the presets start every seed descending, the same in every
+    start state: at the training's start observations, with the normaliser as at step 0."""
+    cfg = PRESETS[preset]
+    _, train_env, _ = prepare.environments(cfg)
+    obs = jax.jit(train_env.reset)(jax.random.split(jax.random.PRNGKey(0), 64)).obs  # (64, O)
+    nets = ppo.make_networks(train_env.observation_size, train_env.action_size, cfg.ppo)
+    normaliser = running_statistics.init_state(specs.Array((train_env.observation_size,), np.float32))
+    for seed in range(3):
+        policy = ppo.init_policy(nets, jax.random.PRNGKey(seed), cfg.ppo.initial_action_std,
+                                 cfg.ppo.initial_action_mean)
+        dist = nets.parametric_action_distribution.create_dist(nets.policy_network.apply(normaliser, policy, obs))
+        offsets = np.tanh(np.asarray(dist.loc))  # (64, 3): x, y, z, fractions of the action limit
+        assert np.all(offsets[:, 2] < -0.4) and np.abs(offsets[:, :2]).max() < 0.1
+        np.testing.assert_allclose(np.asarray(dist.scale), 0.8, atol=0.05)
 
 
 def test_staggered_starts_stagger_the_training_batch_not_the_evaluation():
