@@ -8,7 +8,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from brax.training.acme import running_statistics, specs
+from first_actions import first_actions
 from toy_env import CountdownEnv, ToyConfig
 
 from mjx_landing.task import wrappers
@@ -115,13 +115,6 @@ def test_the_learning_rate_schedule_runs_linearly_to_its_final_value_and_reaches
         np.testing.assert_array_equal(a, b)
 
 
-def _first_actions(nets, policy_params, obs):
-    """The tanh-normal's loc and std (before tanh) the policy gives ``obs`` (N, O)."""
-    normaliser = running_statistics.init_state(specs.Array((obs.shape[-1],), np.float32))
-    dist = nets.parametric_action_distribution.create_dist(nets.policy_network.apply(normaliser, policy_params, obs))
-    return np.asarray(dist.loc), np.asarray(dist.scale)  # (N, A) each
-
-
 def test_an_initial_action_std_and_mean_start_every_seed_from_the_same_actions():
     """Brax's draw gives each seed its own first actions (a std that varies several-fold from
     state to state, a mean offset); ``initial_action_std`` starts every seed, in every state,
@@ -135,28 +128,24 @@ def test_an_initial_action_std_and_mean_start_every_seed_from_the_same_actions()
         key = jax.random.PRNGKey(seed)
         drawn = nets.policy_network.init(key)
         assert jax.tree.all(jax.tree.map(np.array_equal, ppo.init_policy(nets, key, None), drawn))
-        loc, std = _first_actions(nets, drawn, obs)
+        loc, std = first_actions(nets, drawn, obs)
         assert std.max() / std.min() > 3.0
         brax_means.append(std.mean())
-        loc, std = _first_actions(nets, ppo.init_policy(nets, key, 0.7), obs)
+        loc, std = first_actions(nets, ppo.init_policy(nets, key, 0.7), obs)
         np.testing.assert_allclose(std, 0.7, atol=0.05)
         assert np.abs(loc).max() < 0.15
     assert max(brax_means) - min(brax_means) > 0.05
     for seed in range(4):  # a mean alone: those offsets, and the std of Brax's zero bias
-        loc, std = _first_actions(nets, ppo.init_policy(nets, jax.random.PRNGKey(seed), None, (0.3, 0.0, -0.5)), obs)
+        loc, std = first_actions(nets, ppo.init_policy(nets, jax.random.PRNGKey(seed), None, (0.3, 0.0, -0.5)), obs)
         np.testing.assert_allclose(np.tanh(loc).mean(axis=0), [0.3, 0.0, -0.5], atol=0.03)
         assert np.abs(np.tanh(loc) - [0.3, 0.0, -0.5]).max() < 0.15
         np.testing.assert_allclose(std, np.log(2.0) + 1e-3, atol=0.05)
 
-    started = make_programs(eval_episodes=2, p=dataclasses.replace(P, initial_action_std=0.7))
-    state = started.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
-    last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
-    assert last["bias"].shape == (6,)  # loc, then std, of 3 actions
-    np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)
-
-    descending = make_programs(eval_episodes=2, p=dataclasses.replace(P, initial_action_std=0.7,
-                                                                      initial_action_mean=(0.0, 0.0, -0.5)))
-    state = descending.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
-    last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
-    np.testing.assert_allclose(np.tanh(last["bias"][:3]), [0.0, 0.0, -0.5], atol=1e-6)
-    np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)
+    for mean in (None, (0.0, 0.0, -0.5)):
+        started = make_programs(eval_episodes=2, p=dataclasses.replace(P, initial_action_std=0.7,
+                                                                       initial_action_mean=mean))
+        state = started.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+        last = jax.device_get(ppo.first_replica(state.learner.params.policy))["params"]["hidden_1"]
+        assert last["bias"].shape == (6,)  # loc, then std, of 3 actions
+        np.testing.assert_allclose(np.tanh(last["bias"][:3]), mean or (0.0, 0.0, 0.0), atol=1e-6)
+        np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)

@@ -13,8 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.acme import running_statistics, specs
+from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
+from first_actions import first_actions
 
 from mjx_landing.cli import train as train_cli
 from mjx_landing.evaluation import rollout
@@ -295,14 +296,13 @@ def test_the_presets_first_policy_descends_from_their_starts_whatever_the_seed(p
     _, train_env, _ = prepare.environments(cfg)
     obs = jax.jit(train_env.reset)(jax.random.split(jax.random.PRNGKey(0), 64)).obs  # (64, O)
     nets = ppo.make_networks(train_env.observation_size, train_env.action_size, cfg.ppo)
-    normaliser = running_statistics.init_state(specs.Array((train_env.observation_size,), np.float32))
     for seed in range(3):
         policy = ppo.init_policy(nets, jax.random.PRNGKey(seed), cfg.ppo.initial_action_std,
                                  cfg.ppo.initial_action_mean)
-        dist = nets.parametric_action_distribution.create_dist(nets.policy_network.apply(normaliser, policy, obs))
-        offsets = np.tanh(np.asarray(dist.loc))  # (64, 3): x, y, z, fractions of the action limit
+        loc, std = first_actions(nets, policy, obs)
+        offsets = np.tanh(loc)  # (64, 3): x, y, z, fractions of the action limit
         assert np.all(offsets[:, 2] < -0.4) and np.abs(offsets[:, :2]).max() < 0.1
-        np.testing.assert_allclose(np.asarray(dist.scale), 0.8, atol=0.05)
+        np.testing.assert_allclose(std, 0.8, atol=0.05)
 
 
 def test_staggered_starts_stagger_the_training_batch_not_the_evaluation():
