@@ -176,8 +176,6 @@ def short_run(tmp_path, name, *flags):
 
 
 def cli_main(argv):
-
-
     return train_cli.main(argv)
 
 
@@ -194,6 +192,20 @@ def test_a_target_of_zero_stops_after_the_first_evaluation(tmp_path):
     assert rows[0]["eval/episodes"] == 9 and rows[0]["eval/avg_episode_length"] == 1.0
     assert rows[0]["eval/episode_out_of_bounds"] == 1.0 and rows[0]["eval/seen_at_step"] == 180
     assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 0
+
+
+def test_a_run_stopped_at_its_target_trains_on_when_resumed_without_one(tmp_path):
+    """docs/training.md: ``--resume RUN --target-success None --num-timesteps N`` trains past the target."""
+    from compile_cache import CACHE
+
+    _, out, _, summary = short_run(tmp_path, "zero", "--target-success", "0")
+    assert summary["steps"] == 180
+    rc = cli_main(["--resume", str(out), "--target-success", "None", "--num-timesteps", "720",
+                   "--compile-cache", CACHE])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["target_success"] is None and summary["steps"] == 720
+    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 720  # no target: the last learner
 
 
 def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):
