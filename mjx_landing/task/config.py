@@ -134,9 +134,9 @@ class EnvConfig:
                 object.__setattr__(self, name, (float(value), float(value)))
 
 
-def _tuples(value):
+def tuples_from_json(value):
     """JSON lists (nested) back to the tuples they were written from."""
-    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+    return tuple(tuples_from_json(v) for v in value) if isinstance(value, list) else value
 
 
 def env_kwargs_from_json(values: dict) -> dict:
@@ -144,7 +144,7 @@ def env_kwargs_from_json(values: dict) -> dict:
 
     A config written before a field existed simply lacks it (the field's default, off for
     every randomisation); the start pose's old single numbers become (x, x) ranges."""
-    env = {k: _tuples(v) for k, v in values.items()}
+    env = {k: tuples_from_json(v) for k, v in values.items()}
     for name in ("start_radius", "start_elevation", "start_azimuth"):
         if isinstance(env.get(name), (int, float)):
             env[name] = (float(env[name]), float(env[name]))

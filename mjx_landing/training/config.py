@@ -12,7 +12,7 @@ from typing import Literal
 
 from mjx_landing import constants as C
 from mjx_landing import runtime
-from mjx_landing.task.config import EnvConfig, env_kwargs_from_json, shaping_discount_of
+from mjx_landing.task.config import EnvConfig, env_kwargs_from_json, shaping_discount_of, tuples_from_json
 
 
 class ConfigError(ValueError):
@@ -197,10 +197,7 @@ def train_config_from_dict(data: dict) -> TrainConfig:
 
     data = dict(data)
     env = env_kwargs_from_json(data.pop("env", {}))
-    ppo = dict(data.pop("ppo", {}))
-    for name in ("hidden_sizes", "initial_action_mean"):  # JSON lists back to the tuples they were
-        if isinstance(ppo.get(name), list):
-            ppo[name] = tuple(ppo[name])
+    ppo = {k: tuples_from_json(v) for k, v in data.pop("ppo", {}).items()}
     return build(TrainConfig, {**data, "env": build(EnvConfig, env, "config.json 'env'"),
                                "ppo": build(PPOConfig, ppo, "config.json 'ppo'")}, "config.json")
 
