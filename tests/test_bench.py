@@ -1,9 +1,14 @@
 """The benchmark: it stops cleanly on Ctrl-C (the lines already printed stand, a one-line
 notice replaces the traceback, exit status 130), and its time-to-target figure runs each
-seed through train.py and reports the median."""
+seed through train.py and reports the median; its Warp figure is set over the JAX one and
+refused without warp-lang or on several devices."""
 
+import importlib.util
 import json
 import os
+
+import pytest
+from assertions import assert_one_error_line  # tests/ is on sys.path
 
 from mjx_landing.bench import sweep, throughput
 from mjx_landing.cli import bench as bench_cli
@@ -94,3 +99,32 @@ def test_time_to_target_interrupted_keeps_the_seeds_it_finished(monkeypatch, cap
     assert [json.loads(line)["seed"] for line in lines.read_text().splitlines()] == [0]
     assert started == [0, 1]
     assert err.strip().splitlines()[-1].startswith("[bench] interrupted:")
+
+
+def _warp_installed(monkeypatch) -> None:
+    """As if ``warp-lang`` were installed (CI has not got it: its wheel is 149 MB)."""
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: object() if name == "warp" else real(name, *a))
+
+
+def test_warp_figure_is_set_over_the_raw_one_at_the_same_batch(monkeypatch, capsys):
+    """``--figures raw raw-warp``: each back-end's line, then warp_over_raw (bench_raw is
+    replaced: the plumbing, not the speed, is under test)."""
+    rates = {"jax": 1000.0, "warp": 2500.0}
+    monkeypatch.setattr(sweep, "bench_raw", lambda env_cfg, n, steps, scan, sharding, impl: {
+        "value": rates[impl], "unit": "physics steps/s", "impl": impl})
+    _warp_installed(monkeypatch)
+    assert bench_cli.main(["--figures", "raw", "raw-warp", "--num-envs", "8", "--devices", "1"]) == 0
+    rows = {r["figure"]: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
+    assert rows["raw"]["impl"] == "jax" and rows["raw-warp"]["impl"] == "warp"
+    assert rows["warp_over_raw"]["value"] == pytest.approx(2.5)
+
+
+def test_warp_figure_refuses_several_devices(monkeypatch, capsys):
+    import jax
+
+    _warp_installed(monkeypatch)
+    monkeypatch.setattr(jax, "local_device_count", lambda: 2)
+    rc = bench_cli.main(["--figures", "raw-warp", "--num-envs", "8", "--devices", "1", "2"])
+    assert_one_error_line(rc, capsys.readouterr().err, "the raw-warp figure runs on one device: add --devices 1")
+

@@ -4,6 +4,7 @@ guards, and files written whole with the mode asked for. Needs no compile."""
 
 import dataclasses
 import hashlib
+import importlib.util
 import json
 import os
 import pathlib
@@ -306,7 +307,9 @@ def test_figures_refuse_a_folder_as_out_and_default_into_the_run(tmp_path, capsy
     (["--eval-episodes", "0"], "--eval-episodes must be at least 1"),
     (["--seeds", str(2**70)], "--seed and --seeds must be integers from 0 to"),
     (["--out", "{tmp}"], "is a folder"),
-], ids=["bad flag", "no episodes", "huge seed", "folder as out"])
+    pytest.param(["--figures", "raw-warp"], "pip install 'mjx_landing[warp]'", marks=pytest.mark.skipif(
+        importlib.util.find_spec("warp") is not None, reason="warp-lang is installed here")),
+], ids=["bad flag", "no episodes", "huge seed", "folder as out", "warp figure without warp"])
 def test_bench_refuses_bad_inputs_before_jax(argv, fragment, tmp_path, capsys):
     import subprocess
     import sys

@@ -6,6 +6,8 @@ Prints one JSON line per figure on stdout (progress and Brax's logging go to std
 - ``raw``: ``mjx.step`` of the scene alone (no controller, no env), rotors at hover
   thrust, ``jit(vmap)`` over a batch with a ``lax.scan`` of physics steps per call:
   physics steps/s.
+- ``raw-warp``: the same on MJX's Warp back-end (needs ``warp-lang``; one device), and
+  ``warp_over_raw``: its rate over ``raw``'s at the same batch.
 - ``env``: the training environment (``LandingEnv`` under ``wrappers.wrap_for_training``:
   PID, drive, reward, termination, auto-reset) stepped with random actions in a
   ``lax.scan``: physics steps/s, with control and env steps/s alongside.
@@ -52,8 +54,8 @@ from mjx_landing.bench.throughput import (  # bench's one way into training
 )
 from mjx_landing.task.config import physics_steps_per_env_step
 
-UNITS = {"raw": "physics steps/s", "env": "physics steps/s", "train": "env steps/s",
-         "time-to-target": "s"}
+UNITS = {"raw": "physics steps/s", "raw-warp": "physics steps/s", "env": "physics steps/s",
+         "train": "env steps/s", "time-to-target": "s"}
 
 
 # --- Helpers -----------------------------------------------------------------------------
@@ -122,8 +124,9 @@ def measure(figure: str, args, base_cfg, env_cfg, num_envs: int, n_dev: int, sha
         return {**bench_train(base_cfg, num_envs, args, n_dev), "matmul_precision": "highest"}
     physics_per_env_step = physics_steps_per_env_step(env_cfg)
     with jax.default_matmul_precision(args.matmul_precision):
-        if figure == "raw":
-            res = bench_raw(env_cfg, num_envs, args.steps, args.scan_length * physics_per_env_step, sharding)
+        if figure in ("raw", "raw-warp"):
+            res = bench_raw(env_cfg, num_envs, args.steps, args.scan_length * physics_per_env_step, sharding,
+                            impl="warp" if figure == "raw-warp" else "jax")
         else:
             res = bench_env(env_cfg, num_envs, args.steps, args.scan_length, sharding, args.seed)
     return {**res, "matmul_precision": args.matmul_precision}
@@ -144,7 +147,7 @@ def failed(report, figure: str, num_envs: int, error: BaseException | str) -> No
 
 
 def ratios(report, num_envs: int, rates: dict, figures, env_cfg) -> None:
-    """The ratios of one batch's figures: env over raw, training over env."""
+    """The ratios of one batch's figures: env over raw, Warp over raw, training over env."""
     if "env" in rates and "train" in rates:
         env_sps = rates["env"] / physics_steps_per_env_step(env_cfg)
         report.emit("train_over_env", num_envs, rates["train"] / env_sps,
@@ -158,6 +161,10 @@ def ratios(report, num_envs: int, rates: dict, figures, env_cfg) -> None:
                         env_physics_steps_per_s=rates["env"], raw_physics_steps_per_s=rates["raw"])
         else:
             report.emit("env_over_raw", num_envs, None, unit, error="raw or env figure missing")
+    if "raw" in rates and "raw-warp" in rates:
+        report.emit("warp_over_raw", num_envs, rates["raw-warp"] / rates["raw"],
+                    "ratio of physics steps/s (Warp back-end / JAX back-end)",
+                    warp_physics_steps_per_s=rates["raw-warp"], raw_physics_steps_per_s=rates["raw"])
 
 
 def scaling(report, args, train_rates: dict) -> None:
@@ -208,7 +215,7 @@ def sweep(args) -> int:
         for num_envs in args.num_envs:
             rates = {}
             for figure in (f for f in args.figures if f != "time-to-target"):
-                if figure in ("raw", "env") and num_envs % n_dev:
+                if figure in ("raw", "raw-warp", "env") and num_envs % n_dev:
                     failed(report, figure, num_envs, f"num_envs not divisible by {n_dev} devices")
                     continue
                 log(f"{figure} @ {num_envs} envs on {n_dev} device(s): compiling first (a minute or "

@@ -78,18 +78,41 @@ def _timing_extra(warm: tuple[float, int], times: list[float]) -> dict:
 
 
 # --- Figure 1: raw mjx.step ----------------------------------------------------------------
-def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding) -> dict:
-    """Physics steps/s of ``mjx.step`` alone, rotors at hover thrust, wheels at rest."""
+def warp_data(mj_model, num_envs: int):
+    """The initial state for a batch of ``num_envs`` on MJX's Warp back-end, with the
+    capacity MJX's JAX back-end gives each environment: its contact slots and constraint rows.
+
+    Warp keeps one contact buffer for the whole batch, so its size is set here, with the
+    batch; ``vmap`` over the batch then repeats only the fields that are per environment."""
+    jax_data = mjx.make_data(mj_model)
+    contacts, rows = jax_data._impl.contact.dist.shape[0], jax_data._impl.efc_J.shape[0]
+    return mjx.make_data(mj_model, impl="warp", naconmax=num_envs * contacts, njmax=rows)
+
+
+def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding, impl: str = "jax") -> dict:
+    """Physics steps/s of ``mjx.step`` alone, rotors at hover thrust, wheels at rest, on
+    MJX's ``impl`` back-end ("jax", or "warp": one device, ``sharding`` unused)."""
     mj_model = scene.load_model(env_cfg.physics_dt)
     phys = P.make_physics(env_cfg.control_dt, env_cfg.physics_dt, mj_model=mj_model)
-    model = phys.model
     drone = mj_model.body(C.DRONE_BODY).id
     hover = float(mj_model.body_subtreemass[drone]) * float(np.linalg.norm(mj_model.opt.gravity)) / 4
-    data0 = mjx.make_data(model)
+    if impl == "warp":
+        import warp
+
+        # Warp logs its start and each kernel load on stdout, the JSON lines' stream.
+        warp.config.log_level = warp.LOG_WARNING
+        model = mjx.put_model(mj_model, impl="warp")
+        data0 = warp_data(mj_model, num_envs)
+        batched = lambda data: jax.vmap(lambda _: data)(jnp.arange(num_envs))
+        shardings = {}
+    else:
+        model = phys.model
+        data0 = mjx.make_data(model)
+        batched = lambda data: jax.device_put(
+            jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), data), sharding)
+        shardings = {"in_shardings": sharding, "out_shardings": sharding}
     ctrl = data0.ctrl.at[jnp.asarray(phys.ids.rotor_actuators)].set(hover)
-    data0 = data0.replace(ctrl=ctrl)
-    batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), data0)
-    batch = jax.device_put(batch, sharding)
+    batch = batched(data0.replace(ctrl=ctrl))
 
     def one_env(d):
         def body(d, _):
@@ -98,17 +121,19 @@ def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding) ->
         d, _ = jax.lax.scan(body, d, None, length=scan_length)
         return d
 
-    fn = jax.jit(jax.vmap(one_env), in_shardings=sharding, out_shardings=sharding, donate_argnums=0)
+    fn = jax.jit(jax.vmap(one_env), donate_argnums=0, **shardings)
     batch, warm, times = time_calls(fn, batch, steps)
     finite = bool(jax.device_get(jnp.all(jax.vmap(P.is_finite)(batch))))
     total = sum(times)
     return {
         "value": num_envs * scan_length * steps / total,
         "unit": "physics steps/s",
+        "impl": impl,
         "physics_steps_per_call": scan_length,
         "physics_dt": env_cfg.physics_dt,
         "hover_thrust_per_rotor_N": round(hover, 6),
         "state_finite": finite,
+        "drone_height_m": round(float(jnp.mean(batch.qpos[:, phys.ids.drone_qpos + 2])), 6),
         **_timing_extra(warm, times),
     }
 

@@ -4,6 +4,7 @@ stderr). Figures and flags: ``docs/performance.md``."""
 
 import argparse
 import dataclasses
+import importlib.util
 import pathlib
 import signal
 import sys
@@ -17,7 +18,7 @@ CPU_SAFE_FLAGS = "--num-envs 96 --eval-episodes 4"
 """Flags whose batch per device stays within runtime.LAPACK_SAFE_BATCH, the train figure's
 evaluation environments included."""
 
-FIGURES = ("raw", "env", "train", "time-to-target")  # here, not in bench/: checked before JAX
+FIGURES = ("raw", "raw-warp", "env", "train", "time-to-target")  # here, not in bench/: checked before JAX
 DEFAULT_NUM_ENVS = (2048, 8192, 32768)
 MAX_COUNT = 2**31 - 1
 MAX_SEED = 2**32 - 1
@@ -32,7 +33,8 @@ def parse_args(argv=None):
     parser.add_argument("--num-envs", type=int, nargs="+", default=list(DEFAULT_NUM_ENVS),
                         help="batch sizes (total over devices); default: %(default)s")
     parser.add_argument("--figures", nargs="+", choices=FIGURES, default=["raw", "env", "train"],
-                        help="figures to measure; default: raw env train")
+                        help="figures to measure; default: raw env train (raw-warp: raw on MJX's "
+                        "Warp back-end, needs warp-lang)")
     parser.add_argument("--steps", type=int, default=10,
                         help="timed calls per raw/env figure, after one warm-up call; default: %(default)s")
     parser.add_argument("--scan-length", type=int, default=10,
@@ -90,6 +92,8 @@ def check_inputs(args, error) -> None:
         error(f"--devices must be at least 1, got {' '.join(map(str, args.devices))}")
     if args.devices is not None and len(set(args.devices)) != len(args.devices):
         error("--devices lists a count twice")
+    if "raw-warp" in args.figures and importlib.util.find_spec("warp") is None:
+        error("the raw-warp figure needs MJX's Warp back-end: pip install 'mjx_landing[warp]' (warp-lang)")
     for flag, path in (("--out", args.out), ("--keep", args.keep)):
         if path is None:
             continue
@@ -109,6 +113,8 @@ def check_devices(args, error) -> None:
     if not all(n <= jax.local_device_count() for n in args.devices):
         error(f"--devices must be between 1 and {jax.local_device_count()} "
               f"(the {jax.default_backend()} devices visible), got {' '.join(map(str, args.devices))}")
+    if "raw-warp" in args.figures and args.devices != [1]:
+        error("the raw-warp figure runs on one device: add --devices 1")
 
 
 def lapack_refusal(args) -> str | None:
