@@ -127,4 +127,3 @@ def test_warp_figure_refuses_several_devices(monkeypatch, capsys):
     monkeypatch.setattr(jax, "local_device_count", lambda: 2)
     rc = bench_cli.main(["--figures", "raw-warp", "--num-envs", "8", "--devices", "1", "2"])
     assert_one_error_line(rc, capsys.readouterr().err, "the raw-warp figure runs on one device: add --devices 1")
-
