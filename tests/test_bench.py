@@ -1,7 +1,8 @@
 """The benchmark: it stops cleanly on Ctrl-C (the lines already printed stand, a one-line
 notice replaces the traceback, exit status 130), and its time-to-target figure runs each
 seed through train.py and reports the median; its Warp figure is set over the JAX one and
-refused without warp-lang or on several devices."""
+refused without warp-lang or on several devices; its raw figure holds the drone at hover
+thrust."""
 
 import importlib.util
 import json
@@ -127,3 +128,17 @@ def test_warp_figure_refuses_several_devices(monkeypatch, capsys):
     monkeypatch.setattr(jax, "local_device_count", lambda: 2)
     rc = bench_cli.main(["--figures", "raw-warp", "--num-envs", "8", "--devices", "1", "2"])
     assert_one_error_line(rc, capsys.readouterr().err, "the raw-warp figure runs on one device: add --devices 1")
+
+
+def test_raw_figure_holds_the_drone_at_hover_thrust():
+    """The raw figure's scene at m g / 4 a rotor: after 20 physics steps (0.4 s) the drone is
+    where it started, within a millimetre, and every state is finite."""
+    from mjx_landing.sim import scene
+    from mjx_landing.training.config import PRESETS
+
+    env_cfg = PRESETS["default"].training_env
+    mj_model = scene.load_model(env_cfg.physics_dt)
+    start = float(mj_model.qpos0[scene.scene_ids(mj_model).drone_qpos + 2])
+    res = throughput.bench_raw(env_cfg, 4, 1, 20, throughput.batch_sharding(1))
+    assert res["impl"] == "jax" and res["state_finite"] and res["physics_steps_per_call"] == 20
+    assert abs(res["drone_height_m"] - start) < 1e-3, (res["drone_height_m"], start)

@@ -133,7 +133,7 @@ def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding, im
         "physics_dt": env_cfg.physics_dt,
         "hover_thrust_per_rotor_N": round(hover, 6),
         "state_finite": finite,
-        "drone_height_m": round(float(jnp.mean(batch.qpos[:, phys.ids.drone_qpos + 2])), 6),
+        "drone_height_m": round(float(jnp.mean(jax.vmap(lambda d: P.drone_pose(phys, d)[0][2])(batch))), 6),
         **_timing_extra(warm, times),
     }
 
