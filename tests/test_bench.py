@@ -2,7 +2,7 @@
 notice replaces the traceback, exit status 130), and its time-to-target figure runs each
 seed through train.py and reports the median; its Warp figure is set over the JAX one and
 refused without warp-lang or on several devices; its raw figure holds the drone at hover
-thrust."""
+thrust; ``--profile`` writes a JAX profiler trace and marks the lines it slowed."""
 
 import importlib.util
 import json
@@ -142,3 +142,15 @@ def test_raw_figure_holds_the_drone_at_hover_thrust():
     res = throughput.bench_raw(env_cfg, 4, 1, 20, throughput.batch_sharding(1))
     assert res["impl"] == "jax" and res["state_finite"] and res["physics_steps_per_call"] == 20
     assert abs(res["drone_height_m"] - start) < 1e-3, (res["drone_height_m"], start)
+
+
+def test_profile_writes_a_trace_and_marks_the_figures_it_slowed(tmp_path, capsys):
+    trace_dir = tmp_path / "trace"
+    rc = bench_cli.main(["--figures", "raw", "--num-envs", "4", "--steps", "1", "--scan-length", "2",
+                         "--devices", "1", "--profile", str(trace_dir)])
+    assert rc == 0
+    out, err = capsys.readouterr()
+    (row,) = map(json.loads, out.splitlines())
+    assert row["figure"] == "raw" and row["profiler_trace"] == str(trace_dir)
+    assert list(trace_dir.glob("plugins/profile/*/*.xplane.pb")), sorted(trace_dir.rglob("*"))
+    assert f"profiler trace in {trace_dir}/plugins/profile/" in err

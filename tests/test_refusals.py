@@ -307,9 +307,10 @@ def test_figures_refuse_a_folder_as_out_and_default_into_the_run(tmp_path, capsy
     (["--eval-episodes", "0"], "--eval-episodes must be at least 1"),
     (["--seeds", str(2**70)], "--seed and --seeds must be integers from 0 to"),
     (["--out", "{tmp}"], "is a folder"),
+    (["--profile", "/dev/null/trace"], "--profile: cannot write to /dev/null/trace"),
     pytest.param(["--figures", "raw-warp"], "pip install 'mjx_landing[warp]'", marks=pytest.mark.skipif(
         importlib.util.find_spec("warp") is not None, reason="warp-lang is installed here")),
-], ids=["bad flag", "no episodes", "huge seed", "folder as out", "warp figure without warp"])
+], ids=["bad flag", "no episodes", "huge seed", "folder as out", "profile under a file", "warp figure without warp"])
 def test_bench_refuses_bad_inputs_before_jax(argv, fragment, tmp_path, capsys):
     import subprocess
     import sys

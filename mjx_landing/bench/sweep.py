@@ -79,8 +79,9 @@ def _git_commit() -> str | None:
 class Reporter:
     """Writes JSON lines to stdout and, optionally, appends them to a file."""
 
-    def __init__(self, out: str | None, devices_used: int):
+    def __init__(self, out: str | None, devices_used: int, profile: str | None = None):
         self.out = out
+        self.profile = profile  # a profiled figure is slower: its line says where the trace went
         first = jax.devices()[0]
         self.common = {
             "device": {"kind": first.device_kind, "platform": first.platform},
@@ -101,6 +102,7 @@ class Reporter:
             "unit": unit,
             "versions": self.common["versions"],
             **extra,
+            **({"profiler_trace": self.profile} if self.profile else {}),
             "xla_flags": self.common["xla_flags"],
             "commit": self.common["commit"],
             "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -205,7 +207,7 @@ def sweep(args) -> int:
     line, then the ratios, the device scaling and the time to target."""
     base_cfg = PRESETS[args.preset]
     env_cfg = base_cfg.training_env
-    report = Reporter(args.out, args.devices[0])
+    report = Reporter(args.out, args.devices[0], profile=args.profile)
     log(f"{' / '.join(map(str, args.devices))} x {jax.devices()[0].device_kind} "
         f"({jax.default_backend()}), figures {args.figures}, num_envs {args.num_envs}")
     train_rates = {}  # (num_envs, devices) -> train env steps/s

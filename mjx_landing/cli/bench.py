@@ -3,6 +3,7 @@ training, and the time to a target (one JSON line per figure on stdout; progress
 stderr). Figures and flags: ``docs/performance.md``."""
 
 import argparse
+import contextlib
 import dataclasses
 import importlib.util
 import pathlib
@@ -71,6 +72,11 @@ def parse_args(argv=None):
                         "compile_s is a real compile); default: off")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=None, help="also append the JSON lines to this file")
+    parser.add_argument("--profile", default=None, metavar="DIR",
+                        help="write a JAX profiler trace of the whole measurement into DIR (open it "
+                        "with TensorBoard's profile plugin or xprof; Perfetto reads its trace.json.gz); "
+                        "the profiler slows the figures, so their lines say profiler_trace; "
+                        "time-to-target's train.py runs are processes of their own, not traced")
     parser.error = lambda message: sys.exit(parse.fail(f"{message} (see {parser.prog} --help)"))
     args = parser.parse_args(argv)
     check_inputs(args, parser.error)
@@ -94,10 +100,10 @@ def check_inputs(args, error) -> None:
         error("--devices lists a count twice")
     if "raw-warp" in args.figures and importlib.util.find_spec("warp") is None:
         error("the raw-warp figure needs MJX's Warp back-end: pip install 'mjx_landing[warp]' (warp-lang)")
-    for flag, path in (("--out", args.out), ("--keep", args.keep)):
+    for flag, path in (("--out", args.out), ("--keep", args.keep), ("--profile", args.profile)):
         if path is None:
             continue
-        why = files.writable_output(path, is_dir=flag == "--keep")
+        why = files.writable_output(path, is_dir=flag != "--out")
         if why is None and flag == "--out" and pathlib.Path(path).expanduser().is_dir():
             why = f"{path} is a folder"
         if why:
@@ -146,6 +152,8 @@ def main(argv=None) -> int:
 
 def _measure(args) -> int:
     runtime.import_mjx()  # stdout is for JSON lines: MJX's missing-Warp notice stays off it
+    import jax
+
     from mjx_landing.bench import sweep
 
     try:
@@ -156,7 +164,11 @@ def _measure(args) -> int:
     if refusal:
         return parse.fail(refusal)
     try:
-        return sweep.sweep(args)
+        with jax.profiler.trace(args.profile) if args.profile else contextlib.nullcontext():
+            status = sweep.sweep(args)
+        if args.profile:
+            sweep.log(f"profiler trace in {args.profile}/plugins/profile/ (tensorboard --logdir {args.profile})")
+        return status
     except (KeyboardInterrupt, stop_request.StopNow):  # Ctrl-C, also inside the train figure
         sweep.log("interrupted: the figures printed before this line stand; the one in progress is dropped")
         return stop_request.exit_status(signal.SIGINT)
