@@ -6,7 +6,6 @@ import argparse
 import contextlib
 import dataclasses
 import importlib.util
-import pathlib
 import signal
 import sys
 
@@ -103,9 +102,7 @@ def check_inputs(args, error) -> None:
     for flag, path in (("--out", args.out), ("--keep", args.keep), ("--profile", args.profile)):
         if path is None:
             continue
-        why = files.writable_output(path, is_dir=flag != "--out")
-        if why is None and flag == "--out" and pathlib.Path(path).expanduser().is_dir():
-            why = f"{path} is a folder"
+        why = files.writable_output(path, is_dir=flag != "--out")  # a folder as --out: "is a folder"
         if why:
             error(f"{flag}: {why}")
 
