@@ -1,6 +1,7 @@
 """The libraries' set-up, done by the commands and never at import: MJX imported without
-its missing-Warp notice, JAX's persistent compilation cache, jax 0.10's CPU LAPACK hazard,
-matplotlib's file-only back-end, the versions a run records, and strongly typed pytrees.
+its missing-Warp notice, the XLA options of the training programs, JAX's persistent
+compilation cache, jax 0.10's CPU LAPACK hazard, matplotlib's file-only back-end, the
+versions a run records, and strongly typed pytrees.
 
 About the LAPACK hazard: no shim can fix it. jax 0.10's CPU LAPACK kernels split a batch
 over XLA's thread pool and wait for the pieces, so two split Cholesky factorisations (MJX's
@@ -49,6 +50,42 @@ def import_mjx() -> None:
     for line in printed.getvalue().splitlines(keepends=True):
         if not line.startswith(NOTICES):
             sys.stdout.write(line)
+
+
+COMPILER_OPTIONS = {"xla_gpu_enable_while_loop_unrolling": "WHILE_LOOP_UNROLLING_DOUBLE_BUFFER"}
+"""XLA options of the training programs, and of the benchmark's raw and env figures so that
+they compare like with like. On a GPU every iteration of a while loop costs the launches of
+its body and its loop condition; unrolled by two, loops of known trip count run half the
+iterations. The 20-step GAE scan in each of Brax's PPO losses is the loop that gains: 5 120
+iterations a training step at the default (256 gradient steps). The same operations run;
+a CPU ignores the option. Measured in docs/performance.md, "While loops unrolled by two"."""
+
+
+class CompiledOnce:
+    """A ``pmap``ped function compiled ahead of its first call with ``COMPILER_OPTIONS``
+    (``jax.pmap`` takes no compiler options) and kept: a later call whose inputs differ in
+    shape or type raises JAX's TypeError instead of compiling again. With several
+    processes it stays a plain ``pmap``, without the options: JAX's compiled ``pmap``
+    wants the global arrays where ``pmap`` is given each process's own."""
+
+    def __init__(self, fn):
+        self.fn, self.executable = fn, None
+
+    def compile(self, *args):
+        """The executable for ``args``, compiled (or read from the compile cache) once."""
+        import jax
+
+        if self.executable is None:
+            options = COMPILER_OPTIONS if jax.process_count() == 1 else None
+            self.executable = self.fn.lower(*args).compile(compiler_options=options)
+        return self.executable
+
+    def __call__(self, *args):
+        import jax
+
+        if jax.process_count() > 1:
+            return self.fn(*args)
+        return self.compile(*args)(*args)
 
 
 COMPILE_CACHE = "~/.cache/mjx_landing/jax"

@@ -152,5 +152,10 @@ def test_profile_writes_a_trace_and_marks_the_figures_it_slowed(tmp_path, capsys
     out, err = capsys.readouterr()
     (row,) = map(json.loads, out.splitlines())
     assert row["figure"] == "raw" and row["profiler_trace"] == str(trace_dir)
-    assert list(trace_dir.glob("plugins/profile/*/*.xplane.pb")), sorted(trace_dir.rglob("*"))
+    (xplane,) = trace_dir.glob("plugins/profile/*/*.xplane.pb")
+    import jax
+    host = jax.profiler.ProfileData.from_file(str(xplane)).find_plane_with_name("/host:CPU")
+    names = [event.name for line in host.lines for event in line.events]
+    assert any("raw" in name or "jit" in name for name in names), names[:20]  # XLA's runs are there
+    assert not [n for n in names if n.startswith("$")], "the Python tracer is on"  # its events are '$file:line name'
     assert f"profiler trace in {trace_dir}/plugins/profile/" in err

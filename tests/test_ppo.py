@@ -11,6 +11,7 @@ import pytest
 from first_actions import first_actions
 from toy_env import CountdownEnv, ToyConfig
 
+from mjx_landing import runtime
 from mjx_landing.task import wrappers
 from mjx_landing.training import ppo
 from mjx_landing.training.config import PPOConfig
@@ -149,3 +150,19 @@ def test_an_initial_action_std_and_mean_start_every_seed_from_the_same_actions()
         assert last["bias"].shape == (6,)  # loc, then std, of 3 actions
         np.testing.assert_allclose(np.tanh(last["bias"][:3]), mean or (0.0, 0.0, 0.0), atol=1e-6)
         np.testing.assert_allclose(np.log1p(np.exp(last["bias"][3:])), 0.7, rtol=1e-5)
+
+
+def test_the_stages_compile_once_with_the_projects_xla_options():
+    programs = make_programs(eval_episodes=2)
+    state = programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    state, _ = stepped(programs, state, 1)
+    executable = programs.step.executable  # built by the first call, kept for the next
+    state, _ = stepped(programs, state, 1)
+    assert programs.step.executable is executable
+    other = jax.tree.map(lambda x: x[:, :-1] if x.ndim > 1 else x, state)  # a row short
+    with pytest.raises(TypeError, match="differ from the types for which this computation was compiled"):
+        programs.step(other, ppo.hyper(P), np.full((1,), False))  # refused, not compiled again
+    # runtime.COMPILER_OPTIONS are options XLA knows (a name or value it does not raises here)
+    jax.jit(lambda x: x + 1, compiler_options=runtime.COMPILER_OPTIONS).lower(1.0).compile()
+    with pytest.raises(Exception, match="No such compile option"):
+        jax.jit(lambda x: x + 1, compiler_options={"xla_no_such_option": "1"}).lower(1.0).compile()

@@ -87,6 +87,7 @@ class Reporter:
             "device": {"kind": first.device_kind, "platform": first.platform},
             "versions": runtime.library_versions(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "compiler_options": runtime.COMPILER_OPTIONS,
             "commit": _git_commit(),
         }
         self.devices_used = devices_used
@@ -104,6 +105,7 @@ class Reporter:
             **extra,
             **({"profiler_trace": self.profile} if self.profile else {}),
             "xla_flags": self.common["xla_flags"],
+            "compiler_options": self.common["compiler_options"],
             "commit": self.common["commit"],
             "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         }

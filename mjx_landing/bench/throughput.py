@@ -121,7 +121,7 @@ def bench_raw(env_cfg, num_envs: int, steps: int, scan_length: int, sharding, im
         d, _ = jax.lax.scan(body, d, None, length=scan_length)
         return d
 
-    fn = jax.jit(jax.vmap(one_env), donate_argnums=0, **shardings)
+    fn = jax.jit(jax.vmap(one_env), donate_argnums=0, compiler_options=runtime.COMPILER_OPTIONS, **shardings)
     batch, warm, times = time_calls(fn, batch, steps)
     finite = bool(jax.device_get(jnp.all(jax.vmap(P.is_finite)(batch))))
     total = sum(times)
@@ -168,6 +168,7 @@ def env_rollout(env_cfg, num_envs: int, scan_length: int, sharding, seed: int):
     jitted = jax.jit(
         rollout, in_shardings=((sharding, replicated),),
         out_shardings=(sharding, replicated, replicated), donate_argnums=0,
+        compiler_options=runtime.COMPILER_OPTIONS,
     )
     finished = []
 

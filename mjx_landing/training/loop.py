@@ -79,7 +79,7 @@ class Trainer:
         built = self.clock.built
         if jax.process_count() > 1 and name not in self.compiled:
             # Every process compiles (into the compile cache), then they start it together.
-            self.compiled[name] = program.lower(*args).compile()
+            self.compiled[name] = program.compile(*args)
             hosts.barrier(f"{name} compiled")
         out = program(*args)
         self.compiling_calls[name] += self.clock.built > built
