@@ -2,12 +2,14 @@
 notice replaces the traceback, exit status 130), and its time-to-target figure runs each
 seed through train.py and reports the median; its Warp figure is set over the JAX one and
 refused without warp-lang or on several devices; its raw figure holds the drone at hover
-thrust; ``--profile`` writes a JAX profiler trace and marks the lines it slowed."""
+thrust; ``--profile`` writes a JAX profiler trace (no Python tracer) and marks the lines it
+slowed."""
 
 import importlib.util
 import json
 import os
 
+import jax
 import pytest
 from assertions import assert_one_error_line  # tests/ is on sys.path
 
@@ -153,7 +155,6 @@ def test_profile_writes_a_trace_and_marks_the_figures_it_slowed(tmp_path, capsys
     (row,) = map(json.loads, out.splitlines())
     assert row["figure"] == "raw" and row["profiler_trace"] == str(trace_dir)
     (xplane,) = trace_dir.glob("plugins/profile/*/*.xplane.pb")
-    import jax
     host = jax.profiler.ProfileData.from_file(str(xplane)).find_plane_with_name("/host:CPU")
     names = [event.name for line in host.lines for event in line.events]
     assert any("raw" in name or "jit" in name for name in names), names[:20]  # XLA's runs are there

@@ -197,8 +197,10 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
                      num_eval_tasks=num_eval_tasks, eval_episodes=eval_episodes, devices=devices)
     return Programs(
         init=jax.pmap(stages.init, axis_name=AXIS, in_axes=(0, None)),
-        step=runtime.CompiledOnce(jax.pmap(stages.training_step, axis_name=AXIS, in_axes=(0, None, 0), donate_argnums=0)),
-        begin_evaluation=runtime.CompiledOnce(jax.pmap(stages.begin_evaluation, axis_name=AXIS, donate_argnums=0)),
+        step=runtime.CompiledOnce(
+            jax.pmap(stages.training_step, axis_name=AXIS, in_axes=(0, None, 0), donate_argnums=0)),
+        begin_evaluation=runtime.CompiledOnce(
+            jax.pmap(stages.begin_evaluation, axis_name=AXIS, donate_argnums=0)),
         networks=stages.nets,
     )
 
