@@ -147,11 +147,13 @@ def main(argv=None) -> int:
         return stop_request.run_in_thread(lambda: _measure(args))
 
 
-def _profiler(jax, trace_dir: str):
+def _profiler(trace_dir: str):
     """``jax.profiler.trace`` into ``trace_dir`` without the Python tracer: its event per
     Python call (millions in a training run) slows the figures and crowds the device's
     kernels out of the trace viewer's export (a 64 MB trace.json.gz of a short H100 run
     kept 777 GPU events)."""
+    import jax
+
     options = jax.profiler.ProfileOptions()
     options.python_tracer_level = 0
     return jax.profiler.trace(trace_dir, profiler_options=options)
@@ -159,8 +161,6 @@ def _profiler(jax, trace_dir: str):
 
 def _measure(args) -> int:
     runtime.import_mjx()  # stdout is for JSON lines: MJX's missing-Warp notice stays off it
-    import jax
-
     from mjx_landing.bench import sweep
 
     try:
@@ -171,7 +171,7 @@ def _measure(args) -> int:
     if refusal:
         return parse.fail(refusal)
     try:
-        with _profiler(jax, args.profile) if args.profile else contextlib.nullcontext():
+        with _profiler(args.profile) if args.profile else contextlib.nullcontext():
             status = sweep.sweep(args)
         if args.profile:
             sweep.log(f"profiler trace in {args.profile}/plugins/profile/ (tensorboard --logdir {args.profile})")
