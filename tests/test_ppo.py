@@ -3,7 +3,9 @@ evaluation rides in the training batch, counts each episode once at the step it 
 runs each row's quota of episodes back to back, ends as soon as its last episode does, and
 a new one starts from a fresh snapshot with the same start keys."""
 
+import collections
 import dataclasses
+import re
 
 import jax
 import numpy as np
@@ -166,3 +168,19 @@ def test_the_stages_compile_once_with_the_projects_xla_options():
     jax.jit(lambda x: x + 1, compiler_options=runtime.COMPILER_OPTIONS).lower(1.0).compile()
     with pytest.raises(Exception, match="No such compile option"):
         jax.jit(lambda x: x + 1, compiler_options={"xla_no_such_option": "1"}).lower(1.0).compile()
+
+
+def _dot_precisions(p: PPOConfig) -> collections.Counter:
+    """The precisions of the training step's matmuls, traced as the loop traces it."""
+    programs = make_programs(eval_episodes=2, p=p)
+    state = programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1))
+    with jax.default_matmul_precision("highest"):
+        text = programs.step.fn.lower(state, ppo.hyper(p), np.full((1,), False)).as_text()
+    return collections.Counter(re.findall(r"dot_general .*precision = \[(\w+), \w+\]", text))
+
+
+def test_only_the_sgd_runs_at_its_matmul_precision():
+    highest, tf32 = (_dot_precisions(dataclasses.replace(P, sgd_precision=s)) for s in ("highest", "tensorfloat32"))
+    assert set(highest) == {"HIGHEST"}
+    assert tf32["HIGH"] > 0 and tf32["HIGHEST"] > 0  # the SGD's passes moved; acting and the evaluation did not
+    assert tf32["HIGH"] + tf32["HIGHEST"] == highest["HIGHEST"]

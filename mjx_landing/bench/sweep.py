@@ -125,7 +125,8 @@ def _free() -> None:
 def measure(figure: str, args, base_cfg, env_cfg, num_envs: int, n_dev: int, sharding) -> dict:
     """One figure at one batch and device count: its result dict (``value``, ``unit``, ...)."""
     if figure == "train":
-        return {**bench_train(base_cfg, num_envs, args, n_dev), "matmul_precision": "highest"}
+        return {**bench_train(base_cfg, num_envs, args, n_dev), "matmul_precision": "highest",
+                "sgd_precision": base_cfg.ppo.sgd_precision}
     physics_per_env_step = physics_steps_per_env_step(env_cfg)
     with jax.default_matmul_precision(args.matmul_precision):
         if figure in ("raw", "raw-warp"):

@@ -64,7 +64,8 @@ def parse_args(argv=None):
                         "training.train; several counts add train_scaling lines")
     parser.add_argument("--matmul-precision", default="highest",
                         choices=("default", "high", "highest"),
-                        help="jax.default_matmul_precision for raw/env (training uses highest); "
+                        help="jax.default_matmul_precision for raw/env (training: highest, its SGD the "
+                        "preset's sgd_precision); "
                         "default: %(default)s")
     parser.add_argument("--compile-cache", default="",
                         help="JAX persistent compile cache for the train figure ('' = off, so that "

@@ -59,6 +59,10 @@ class PPOConfig:
     """Multiplier on rewards before the loss."""
     max_grad_norm: float | None = 1.0
     """Global gradient-norm clip (None: no clip)."""
+    sgd_precision: Literal["tensorfloat32", "highest"] = "tensorfloat32"
+    """Matmul precision of the SGD's forward and backward passes (``jax.default_matmul_precision``;
+    a GPU's tensor cores at "tensorfloat32", ignored on a CPU). Acting, the evaluation and the
+    physics always run at "highest", as the exported policy does."""
     normalize_observations: bool = True
     """Running mean/std normalisation of observations (exported with the policy)."""
     staggered_starts: bool = False

@@ -169,13 +169,6 @@ def _put_rows(tree, start: int, rows):
     return jax.tree.map(lambda x, r: x.at[start:].set(r), tree, rows)
 
 
-def _where(mask, new, old):
-    """``new`` where ``mask`` (B,), else ``old``, leaf by leaf over a batch."""
-    def pick(a, b):
-        return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (a.ndim - 1)), a, b)
-    return jax.tree.map(pick, new, old)
-
-
 def eval_quota(row, num_tasks: int, rows_per_task: int, episodes: int):
     """Episodes that evaluation row ``row`` (global index; its task is ``row mod
     num_tasks``) runs: ``episodes`` per task shared over its ``rows_per_task`` rows, the
@@ -238,9 +231,10 @@ class _Stages:
         )
         return states, evaluation
 
-    def record(self, evaluation: Evaluation, before, after):
-        """Counts the evaluation episodes that ended in this policy step; a row whose quota
-        has ended is frozen, never counted again (the others run their next episode)."""
+    def record(self, evaluation: Evaluation, after) -> Evaluation:
+        """Counts the evaluation episodes that ended in this policy step. A row whose quota
+        has ended runs on, never counted again: freezing it would cost a select of every
+        state leaf each policy step and save no physics (the batch steps every row)."""
         ended = evaluation.active & (after.info["episode_done"] > 0)  # (E,)
         per_task = jax.nn.one_hot(evaluation.task, self.num_eval_tasks) * ended[:, None]  # (E, K)
         totals = dict(evaluation.totals)
@@ -250,7 +244,7 @@ class _Stages:
         running = evaluation.active
         evaluation = evaluation.replace(ended=evaluation.ended + ended, totals=totals,
                                         policy_steps=evaluation.policy_steps + jnp.any(running))
-        return _where(evaluation.active, after, before), evaluation
+        return evaluation
 
     # --- SGD ----------------------------------------------------------------------------
     def minibatch_step(self, carry, data: types.Transition, normalizer, h: Hyper):
@@ -295,7 +289,7 @@ class _Stages:
             actions, extras = explore(states.obs[:n], key)  # (N, A)
             judged, _ = judge(states.obs[n:], key)  # (E, A)
             nxt = self.env.step(states, jnp.concatenate([actions, judged]))
-            frozen, evaluation = self.record(evaluation, _rows(states, n), _rows(nxt, n))
+            evaluation = self.record(evaluation, _rows(nxt, n))
             train = _rows(nxt, 0, n)
             transition = types.Transition(
                 observation=states.obs[:n], action=actions, reward=train.reward,
@@ -305,7 +299,7 @@ class _Stages:
             done = train.info["episode_done"]  # (N,)
             ended = {k: jnp.sum(v * done) for k, v in train.info["episode_metrics"].items()}
             ended["episodes"] = jnp.sum(done)
-            return (_put_rows(nxt, n, frozen), evaluation), (transition, ended)
+            return (nxt, evaluation), (transition, ended)
 
         length = self.unrolls * self.p.unroll_length
         return jax.lax.scan(env_step, (state.env, state.evaluation), jax.random.split(key, length))
@@ -322,9 +316,10 @@ class _Stages:
         normalizer = learner.normalizer
         if p.normalize_observations:
             normalizer = running_statistics.update(normalizer, data.observation, pmap_axis_name=AXIS)
-        (params, optimizer_state, _), losses = jax.lax.scan(
-            functools.partial(self.sgd_step, data=data, normalizer=normalizer, h=h),
-            (learner.params, learner.optimizer_state, key), None, length=p.num_updates_per_batch)
+        with jax.default_matmul_precision(p.sgd_precision):  # acting and physics keep the loop's "highest"
+            (params, optimizer_state, _), losses = jax.lax.scan(
+                functools.partial(self.sgd_step, data=data, normalizer=normalizer, h=h),
+                (learner.params, learner.optimizer_state, key), None, length=p.num_updates_per_batch)
         return Learner(params, optimizer_state, normalizer), losses
 
     def training_step(self, state: LoopState, h: Hyper, stop_request):
