@@ -1,7 +1,7 @@
 """The stop rule (``mjx_landing.training.stop_rule``) against simulated evaluations: binomial landing
 counts, episodes ending a few at a time, verdicts taken as soon as they are certain.
 
-The figures asserted here are the ones the README states ("The stop rule")."""
+The figures asserted here are the ones docs/training.md states ("The stop rule")."""
 
 import numpy as np
 import pytest
@@ -11,15 +11,16 @@ from mjx_landing.training.config import PRESETS
 
 TARGET = PRESETS["default"].target_success  # 0.95
 EPISODES = PRESETS["default"].eval_episodes  # 96 a task
+MARGIN = PRESETS["default"].target_margin  # 0.03
 TASKS = 9
 RUNS = 2000
 
 
-def simulate(success, rng, episodes=EPISODES, target=TARGET, ending=8):
+def simulate(success, rng, episodes=EPISODES, target=TARGET, margin=MARGIN, ending=8):
     """One evaluation: task i's episodes land with probability ``success[i]`` and end
     ``ending`` at a time in each task; returns (target reached, episodes ended per task
     when the outcome was certain)."""
-    needed = stop_rule.landings_needed(target, episodes)
+    needed = stop_rule.landings_needed(target, episodes, margin)
     outcomes = rng.random((len(success), episodes)) < np.asarray(success)[:, None]  # (T, N)
     for ended in range(0, episodes + 1, ending):
         landed = outcomes[:, :ended].sum(1)
@@ -34,7 +35,7 @@ def test_a_task_three_points_under_the_target_passes_at_most_one_evaluation_in_t
     success = [0.92] + [1.0] * (TASKS - 1)
     passed = [simulate(success, rng)[0] for _ in range(RUNS)]
     assert np.mean(passed) <= stop_rule.FALSE_PASS, np.mean(passed)
-    assert np.mean(passed) == pytest.approx(stop_rule.false_pass_rate(TARGET, EPISODES, 0.92), abs=0.015)
+    assert np.mean(passed) == pytest.approx(stop_rule.false_pass_rate(TARGET, EPISODES, MARGIN, 0.92), abs=0.015)
 
 
 def test_a_policy_at_99_percent_is_declared_within_three_evaluations():
@@ -53,16 +54,27 @@ def test_a_failing_task_ends_the_evaluation_long_before_its_last_episode():
     assert np.median(ended) <= 16 and max(ended) < EPISODES
 
 
-def test_the_thresholds_the_readme_states():
-    assert stop_rule.landings_needed(0.95, 96) == 93  # 3 failures allowed
-    assert stop_rule.landings_needed(0.95, 128) == 124
-    assert stop_rule.false_pass_rate(0.95, 96, 0.92) == pytest.approx(0.046, abs=5e-4)
-    assert stop_rule.false_pass_rate(0.95, 128, 0.92) == pytest.approx(0.021, abs=5e-4)
+def test_the_thresholds_the_docs_state():
+    assert stop_rule.landings_needed(0.95, 96, 0.03) == 93  # 3 failures allowed
+    assert stop_rule.landings_needed(0.95, 128, 0.03) == 124
+    assert stop_rule.false_pass_rate(0.95, 96, 0.03, 0.92) == pytest.approx(0.046, abs=5e-4)
+    assert stop_rule.false_pass_rate(0.95, 128, 0.03, 0.92) == pytest.approx(0.021, abs=5e-4)
     # the plain "landed >= 95 %" on 64 episodes passed a 92 % task a quarter of the time
-    assert stop_rule.landings_needed(0.95, 64) == 63
-    assert stop_rule.landings_needed(0.9, 64) == 61
-    assert stop_rule.landings_needed(0.0, 1) == 0  # a target of 0: the first evaluation passes
-    assert stop_rule.landings_needed(1.0, 96) is None and stop_rule.fewest_episodes(1.0) == 99
+    assert stop_rule.landings_needed(0.95, 64, 0.03) == 63
+    assert stop_rule.landings_needed(0.9, 64, 0.03) == 61
+    assert stop_rule.landings_needed(0.0, 1, 0.03) == 0  # a target of 0: the first evaluation passes
+    assert stop_rule.landings_needed(1.0, 96, 0.03) is None and stop_rule.fewest_episodes(1.0, 0.03) == 99
+    # no margin: 95 of 96, so a task at the target passes <= 5 % and a 93 % one under 1 %
+    assert stop_rule.landings_needed(0.95, 96, 0.0) == 95
+    assert stop_rule.false_pass_rate(0.95, 96, 0.0, 0.95) == pytest.approx(0.044, abs=5e-4)
+    assert stop_rule.false_pass_rate(0.95, 96, 0.0, 0.93) == pytest.approx(0.008, abs=5e-4)
+
+
+def test_no_margin_holds_a_task_at_the_target_to_one_evaluation_in_twenty():
+    rng = np.random.default_rng(3)
+    passed = [simulate([0.95] + [1.0] * (TASKS - 1), rng, margin=0.0)[0] for _ in range(RUNS)]
+    assert np.mean(passed) <= stop_rule.FALSE_PASS, np.mean(passed)
+    assert np.mean(passed) == pytest.approx(stop_rule.false_pass_rate(TARGET, EPISODES, 0.0, 0.95), abs=0.015)
 
 
 def test_verdicts_pass_fail_and_wait():

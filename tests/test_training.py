@@ -209,14 +209,15 @@ def test_a_run_stopped_at_its_target_trains_on_when_resumed_without_one(tmp_path
 
 
 def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):
-    rc, out, rows, summary = short_run(tmp_path, "never", "--target-success", "0.5", "--eval-episodes", "8")
-    assert rc == 0
+    rc, out, rows, summary = short_run(tmp_path, "never", "--target-success", "0.5", "--eval-episodes", "8",
+                                       "--target-margin", "0.2")
+    assert rc == 0 and summary["target_margin"] == 0.2
     assert summary["target_reached"] is False and summary["time_to_target_s"] is None
     assert summary["steps_to_target"] is None and summary["steps"] == 540
     assert [r["step"] for r in rows] == [0, 180, 360]  # one evaluation a training step
     # 2 rows a task, 4 one-step episodes each: all 72 of the training tasks' end in the step
     assert all(r["eval/episodes"] == 72 and r["eval/avg_episode_length"] == 1.0 for r in rows)
-    assert all(r["eval/tasks_passed"] == 0 and r["eval/landings_needed"] == 7 for r in rows)
+    assert all(r["eval/tasks_passed"] == 0 and r["eval/landings_needed"] == 6 for r in rows)  # 7 at 0.03
 
 
 # --- The stop rule's "every training task", and verdicts that do not wait ------------------

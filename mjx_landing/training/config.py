@@ -129,9 +129,14 @@ class TrainConfig:
     (flags such as --num-timesteps override it); the step count continues."""
     target_success: float | None = None
     """Stop at the first evaluation in which every training task shows this success: its
-    landings pass the one-sided binomial test of ``training.stop_rule`` (a task 3 points
-    under the target passes an evaluation with probability <= 5 %); the unseen task is
-    reported, never waited on. None: train all --num-timesteps."""
+    landings pass the one-sided binomial test of ``training.stop_rule`` (a task
+    --target-margin under the target passes an evaluation with probability <= 5 %); the
+    unseen task is reported, never waited on. None: train all --num-timesteps."""
+    target_margin: float = 0.03
+    """The stop rule's margin: a training task whose true success is this far under
+    --target-success passes an evaluation with probability <= 5 %, one further under less
+    often. At 0.95 and 96 episodes, 0.03 needs 93 landings of 96, 0 needs 95 (each task is then
+    at the target or above with 95 % confidence per evaluation, at the cost of more steps)."""
     eval_episodes: int = 96
     """Deterministic evaluation episodes per task (each training task and the unseen one),
     stepped inside the training batch; a new evaluation starts when one ends."""

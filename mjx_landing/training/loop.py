@@ -207,6 +207,7 @@ def summary(trainer: Trainer, started: float, stopped_by: int | None) -> dict:
     eval_share = s.num_eval_envs / (cfg.ppo.num_envs + s.num_eval_envs)
     return {
         "target_success": cfg.target_success,
+        "target_margin": cfg.target_margin,
         "target_reached": ledger.target_step is not None,
         "time_to_target_s": None if ledger.target_s is None else round(ledger.target_s, 2),
         "steps_to_target": ledger.target_step,
@@ -272,7 +273,7 @@ def announce(s: Setup, say) -> None:
     cfg = s.cfg
     target = ""
     if cfg.target_success is not None:
-        target = "; " + stop_rule.describe(cfg.target_success, cfg.eval_episodes)
+        target = "; " + stop_rule.describe(cfg.target_success, cfg.eval_episodes, cfg.target_margin)
     say(f"training on {s.devices} {jax.default_backend()} device(s), {cfg.ppo.num_envs} envs + "
         f"{s.num_eval_envs} evaluation envs ({cfg.eval_episodes} per task, {cfg.eval_conditions} conditions), "
         f"up to {cfg.ppo.num_timesteps:,} steps{target}")

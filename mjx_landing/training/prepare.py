@@ -93,8 +93,8 @@ def setup(cfg: TrainConfig) -> Setup:
                                  num_eval_envs=eval_envs, num_eval_tasks=len(cfg.env.tasks) + 1,
                                  eval_episodes=cfg.eval_episodes, devices=devices)
     p = cfg.ppo
-    needed = None if cfg.target_success is None else stop_rule.landings_needed(cfg.target_success,
-                                                                             cfg.eval_episodes)
+    needed = None if cfg.target_success is None else stop_rule.landings_needed(
+        cfg.target_success, cfg.eval_episodes, cfg.target_margin)
     return Setup(cfg, env, programs, hosts.is_lead(), devices, local,
                  p.batch_size * p.num_minibatches * p.unroll_length, eval_envs, needed)
 

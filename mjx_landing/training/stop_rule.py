@@ -5,10 +5,11 @@ training task. One evaluation sees N episodes of each task (``--eval-episodes``)
 landing count is a binomial draw, and a task whose true success sits a little under P
 passes a plain "landed >= P N" now and then: 64 episodes at P = 0.95 pass a 92 % task one
 evaluation in four. The rule here is a one-sided test instead. A training task passes when
-its landings reject "true success <= P - MARGIN" at level FALSE_PASS: it needs at least
-``landings_needed(P, N)`` landings, the smallest count that a task of success P - MARGIN
-reaches with probability <= FALSE_PASS. So, per evaluation and task, a policy MARGIN or
-more under the target passes at most FALSE_PASS of the time (README, "The stop rule").
+its landings reject "true success <= P - M" at level FALSE_PASS (M: ``--target-margin``): it
+needs at least ``landings_needed(P, N, M)`` landings, the smallest count that a task of
+success P - M reaches with probability <= FALSE_PASS. So, per evaluation and task, a policy
+M or more under the target passes at most FALSE_PASS of the time (docs/training.md, "The
+stop rule").
 
 The counts come in while the evaluation runs, so each task's verdict is known as soon as
 it is certain: PASS once it has landed ``needed`` episodes, FAIL once its landings plus
@@ -21,39 +22,39 @@ episodes it ended by then and never waited on.
 import numpy as np
 from scipy.special import bdtrc  # bdtrc(k, n, p) = P(X > k), X ~ Binomial(n, p)
 
-MARGIN = 0.03
-"""How far under the target a task's true success may be before the rule must refuse it."""
 FALSE_PASS = 0.05
-"""Largest probability that one evaluation passes a task whose true success is MARGIN under
-the target (less for tasks further under)."""
+"""Largest probability that one evaluation passes a task whose true success is the margin
+under the target (less for tasks further under)."""
 
 PASS, OPEN, FAIL = 1, 0, -1
 """A training task's verdict: reached, not yet certain, out of reach in this evaluation."""
 
 
-def landings_needed(target: float, episodes: int) -> int | None:
+def landings_needed(target: float, episodes: int, margin: float) -> int | None:
     """Fewest landings of ``episodes`` that pass ``target``; None when not even all of
-    them do (``episodes`` too few to tell ``target`` from ``target - MARGIN``). A target
+    them do (``episodes`` too few to tell ``target`` from ``target - margin``). A target
     of 0 needs none: its first evaluation passes."""
     if target <= 0:
         return 0
     counts = np.arange(1, episodes + 1)  # (N,) candidate thresholds c
-    tail = bdtrc(counts - 1, episodes, max(target - MARGIN, 0.0))  # P(X >= c) at the margin
+    tail = bdtrc(counts - 1, episodes, max(target - margin, 0.0))  # P(X >= c) at the margin
     passing = np.flatnonzero(tail <= FALSE_PASS)
     return int(counts[passing[0]]) if passing.size else None
 
 
-def fewest_episodes(target: float) -> int:
-    """Fewest episodes per task for which ``landings_needed(target, .)`` exists."""
+def fewest_episodes(target: float, margin: float) -> int:
+    """Fewest episodes per task for which ``landings_needed(target, ., margin)`` exists."""
+    if target - margin >= 1:
+        raise ValueError(f"no number of episodes tells {target:g} from {target - margin:g}")
     episodes = 1
-    while landings_needed(target, episodes) is None:
+    while landings_needed(target, episodes, margin) is None:
         episodes += 1
     return episodes
 
 
-def false_pass_rate(target: float, episodes: int, true_success: float) -> float:
+def false_pass_rate(target: float, episodes: int, margin: float, true_success: float) -> float:
     """Probability that one evaluation passes a task of ``true_success``."""
-    needed = landings_needed(target, episodes)
+    needed = landings_needed(target, episodes, margin)
     if needed is None:
         return 0.0
     return 1.0 if needed == 0 else float(bdtrc(needed - 1, episodes, true_success))
@@ -73,9 +74,9 @@ def decided(verdicts) -> bool:
     return bool(np.all(verdicts == PASS) or np.any(verdicts == FAIL))
 
 
-def describe(target: float, episodes: int) -> str:
+def describe(target: float, episodes: int, margin: float) -> str:
     """The rule in words, for the run's first line."""
-    needed = landings_needed(target, episodes)
+    needed = landings_needed(target, episodes, margin)
     return (f"stopping once every training task lands >= {needed} of its {episodes} evaluation "
-            f"episodes (target {100 * target:g} %; a task at {100 * max(target - MARGIN, 0):g} % "
+            f"episodes (target {100 * target:g} %; a task at {100 * max(target - margin, 0):g} % "
             f"passes an evaluation with probability <= {100 * FALSE_PASS:g} %)")
