@@ -206,8 +206,7 @@ def summary(trainer: Trainer, started: float, stopped_by: int | None) -> dict:
     cfg = s.cfg
     eval_share = s.num_eval_envs / (cfg.ppo.num_envs + s.num_eval_envs)
     return {
-        "target_success": cfg.target_success,
-        "target_margin": cfg.target_margin,
+        "target_success": cfg.target_success, "target_margin": cfg.target_margin,
         "target_reached": ledger.target_step is not None,
         "time_to_target_s": None if ledger.target_s is None else round(ledger.target_s, 2),
         "steps_to_target": ledger.target_step,
