@@ -66,6 +66,7 @@ def test_the_thresholds_the_docs_state():
     assert stop_rule.landings_needed(1.0, 96, 0.03) is None and stop_rule.fewest_episodes(1.0, 0.03) == 99
     # no margin: 95 of 96, so a task at the target passes <= 5 % and a 93 % one under 1 %
     assert stop_rule.landings_needed(0.95, 96, 0.0) == 95
+    assert stop_rule.fewest_episodes(1.0, 0.0) is None  # no count of episodes shows 100 % without a margin
     assert stop_rule.false_pass_rate(0.95, 96, 0.0, 0.95) == pytest.approx(0.044, abs=5e-4)
     assert stop_rule.false_pass_rate(0.95, 96, 0.0, 0.93) == pytest.approx(0.008, abs=5e-4)
 

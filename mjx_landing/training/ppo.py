@@ -231,20 +231,19 @@ class _Stages:
         )
         return states, evaluation
 
-    def record(self, evaluation: Evaluation, after) -> Evaluation:
-        """Counts the evaluation episodes that ended in this policy step. A row whose quota
-        has ended runs on, never counted again: freezing it would cost a select of every
-        state leaf each policy step and save no physics (the batch steps every row)."""
-        ended = evaluation.active & (after.info["episode_done"] > 0)  # (E,)
+    def record(self, evaluation: Evaluation, info: dict) -> Evaluation:
+        """Counts the evaluation episodes that ended in this policy step (``info``: the
+        evaluation rows' state info after it). A row whose quota has ended runs on, never
+        counted again: freezing it would cost a select of every state leaf each policy step
+        and save no physics (the batch steps every row)."""
+        ended = evaluation.active & (info["episode_done"] > 0)  # (E,)
         per_task = jax.nn.one_hot(evaluation.task, self.num_eval_tasks) * ended[:, None]  # (E, K)
         totals = dict(evaluation.totals)
         totals["episodes"] = totals["episodes"] + per_task.sum(0)
-        for k, v in after.info["episode_metrics"].items():
+        for k, v in info["episode_metrics"].items():
             totals[k] = totals[k] + v @ per_task
-        running = evaluation.active
-        evaluation = evaluation.replace(ended=evaluation.ended + ended, totals=totals,
-                                        policy_steps=evaluation.policy_steps + jnp.any(running))
-        return evaluation
+        return evaluation.replace(ended=evaluation.ended + ended, totals=totals,
+                                  policy_steps=evaluation.policy_steps + jnp.any(evaluation.active))
 
     # --- SGD ----------------------------------------------------------------------------
     def minibatch_step(self, carry, data: types.Transition, normalizer, h: Hyper):
@@ -289,7 +288,7 @@ class _Stages:
             actions, extras = explore(states.obs[:n], key)  # (N, A)
             judged, _ = judge(states.obs[n:], key)  # (E, A)
             nxt = self.env.step(states, jnp.concatenate([actions, judged]))
-            evaluation = self.record(evaluation, _rows(nxt, n))
+            evaluation = self.record(evaluation, _rows(nxt.info, n))
             train = _rows(nxt, 0, n)
             transition = types.Transition(
                 observation=states.obs[:n], action=actions, reward=train.reward,

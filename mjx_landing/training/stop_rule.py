@@ -42,10 +42,11 @@ def landings_needed(target: float, episodes: int, margin: float) -> int | None:
     return int(counts[passing[0]]) if passing.size else None
 
 
-def fewest_episodes(target: float, margin: float) -> int:
-    """Fewest episodes per task for which ``landings_needed(target, ., margin)`` exists."""
+def fewest_episodes(target: float, margin: float) -> int | None:
+    """Fewest episodes per task for which ``landings_needed(target, ., margin)`` exists;
+    None when no number does (a target of 1 without a margin)."""
     if target - margin >= 1:
-        raise ValueError(f"no number of episodes tells {target:g} from {target - margin:g}")
+        return None
     episodes = 1
     while landings_needed(target, episodes, margin) is None:
         episodes += 1

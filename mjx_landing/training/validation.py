@@ -117,15 +117,15 @@ def _check_run_settings(cfg: TrainConfig) -> None:
         raise ConfigError(f"--target-success must be a fraction in [0, 1], got {cfg.target_success}")
     if not (_finite(cfg.target_margin) and 0 <= cfg.target_margin < 1):
         raise ConfigError(f"--target-margin must be a fraction in [0, 1), got {cfg.target_margin}")
-    margin = cfg.target_margin
-    if cfg.target_success is not None and cfg.target_success - margin >= 1:
-        raise ConfigError("--target-success 1 needs a --target-margin above 0: no number of episodes "
-                          "rules out 100 % success")
-    if cfg.target_success is not None and stop_rule.landings_needed(cfg.target_success, cfg.eval_episodes, margin) is None:
-        raise ConfigError(f"--target-success {cfg.target_success:g} cannot be shown with --eval-episodes "
+    target, margin = cfg.target_success, cfg.target_margin
+    if target is not None and stop_rule.landings_needed(target, cfg.eval_episodes, margin) is None:
+        fewest = stop_rule.fewest_episodes(target, margin)
+        if fewest is None:
+            raise ConfigError("--target-success 1 needs a --target-margin above 0: no number of episodes "
+                              "rules out 100 % success")
+        raise ConfigError(f"--target-success {target:g} cannot be shown with --eval-episodes "
                           f"{cfg.eval_episodes}: even {cfg.eval_episodes} landings of {cfg.eval_episodes} do not "
-                          f"rule out {100 * (cfg.target_success - margin):g} % success; give at least "
-                          f"{stop_rule.fewest_episodes(cfg.target_success, margin)} episodes")
+                          f"rule out {100 * (target - margin):g} % success; give at least {fewest} episodes")
     for name in ("checkpoint_every", "progress_seconds"):
         if not (_finite(getattr(cfg, name)) and getattr(cfg, name) >= 0):
             raise ConfigError(f"{_flag(name)} must be 0 or more seconds, got {getattr(cfg, name)}")
