@@ -61,14 +61,14 @@ def test_the_safe_batch_is_the_largest_jax_0_10_never_splits_for_this_scene():
 
 
 def test_the_training_command_a_refusal_names_is_valid_and_within_the_safe_batch():
-    cfg = train_cli.parse_train_args(loop.CPU_SAFE_FLAGS.split())
+    cfg = train_cli.parse_train_args(validation.CPU_SAFE_FLAGS.split())
     validation.check(cfg, 1, 1, "cpu")  # the default preset's stop rule accepts its episodes
     assert cfg.ppo.num_envs + num_eval_envs(cfg) <= runtime.LAPACK_SAFE_BATCH
     doubled = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=2 * cfg.ppo.num_envs))
     if ON_JAX_0_10_CPU:
-        loop.refuse_lapack_hazard(cfg)
+        validation.refuse_lapack_hazard(cfg, 1, 1, "cpu")
         with pytest.raises(ConfigError, match="would deadlock"):
-            loop.refuse_lapack_hazard(doubled)
+            validation.refuse_lapack_hazard(doubled, 1, 1, "cpu")
 
 
 @pytest.mark.skipif(not ON_JAX_0_10_CPU, reason="the hazard exists on jax 0.10's CPU backend only")
@@ -76,7 +76,7 @@ def test_default_training_on_a_jax_0_10_cpu_stops_at_once_naming_what_runs(tmp_p
     proc, seconds = script("mjx-landing-train", "--out", str(tmp_path / "run"))
     assert proc.returncode == 2 and seconds < PROMPT_S, proc.stderr
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ")
-    assert f"mjx-landing-train {loop.CPU_SAFE_FLAGS}" in proc.stderr
+    assert f"mjx-landing-train {validation.CPU_SAFE_FLAGS}" in proc.stderr
     assert not (tmp_path / "run").exists()  # refused before the run folder was made
 
 

@@ -1,7 +1,7 @@
 """The PPO stages of ``mjx_landing.training.ppo`` on an environment without physics (toy_env): the
 evaluation rides in the training batch, counts each episode once at the step it ends,
 runs each row's quota of episodes back to back, ends as soon as its last episode does, and
-a new one starts from a fresh snapshot with the same start keys."""
+a new one starts from a fresh snapshot with the same start keys (a confirming one with its own)."""
 
 import collections
 import dataclasses
@@ -62,7 +62,7 @@ def test_an_evaluation_counts_each_episode_once_and_ends_with_its_last(programs)
     assert [r.episodes["landed"] for r in (one, two, three)] == [0, 4, 4]
 
     snapshot = ppo.first_replica(state.evaluation.policy)
-    state = programs.begin_evaluation(state)
+    state = programs.begin_evaluation(state, np.int32(0))
     learner = ppo.first_replica(state.learner)
     fresh = ppo.first_replica(state.evaluation.policy)
     for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves((learner.normalizer, learner.params.policy))):
@@ -90,8 +90,20 @@ def test_rows_run_their_quota_of_episodes_back_to_back():
     # The next evaluation starts its rows where the first did: the same keys, the same starts.
     first = ppo.first_replica(programs.init(jax.random.split(jax.random.PRNGKey(0), 1), jax.random.PRNGKey(1)).env.obs)
     assert not np.array_equal(ppo.first_replica(state.env.obs)[4:], first[4:])
-    state = programs.begin_evaluation(state)
+    state = programs.begin_evaluation(state, np.int32(0))
     np.testing.assert_array_equal(ppo.first_replica(state.env.obs)[4:], first[4:])
+    # A confirming evaluation (stop_rule.streak) draws start poses of its own, each place in
+    # the streak others, on the same tasks and quotas; the base key stays for the next one.
+    starts, base = {}, ppo.first_replica(state.evaluation.key)
+    for draw in (1, 2, 0):
+        state = programs.begin_evaluation(state, np.int32(draw))
+        starts[draw] = ppo.first_replica(state.env.obs)[4:]
+        evaluation = ppo.first_replica(state.evaluation)
+        np.testing.assert_array_equal(evaluation.quota, [2, 2, 2, 1, 1, 1])
+        np.testing.assert_array_equal(evaluation.key, base)
+    assert not np.allclose(starts[1][:, :6], first[4:, :6]) and not np.allclose(starts[2][:, :6], starts[1][:, :6])
+    np.testing.assert_array_equal(starts[1][:, 6:], first[4:, 6:])  # the same tasks
+    np.testing.assert_array_equal(starts[0], first[4:])
 
 
 def test_a_stop_request_of_any_device_reaches_every_report(programs):

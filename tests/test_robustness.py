@@ -411,7 +411,7 @@ def test_a_multi_host_resume_restores_the_learner_and_draws_fresh_environments(t
         mp.setattr(jax, "process_count", lambda: 2)
         started, book, begin = prepare.start(s, out, said.append, (saved_run, meta, path))
         state = ppo.to_host(started)  # before begin_evaluation, which donates it
-        evaluated = ppo.to_host(s.programs.begin_evaluation(started)).evaluation.policy
+        evaluated = ppo.to_host(s.programs.begin_evaluation(started, np.int32(0))).evaluation.policy
     assert book.step == 6 * STEP and "environments drawn afresh (several hosts)" in said[-1]
     assert begin  # no evaluation in flight was restored: one begins before the first step
     for a, b in zip(jax.tree.leaves(state.learner), jax.tree.leaves(saved.learner), strict=True):

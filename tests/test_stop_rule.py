@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from mjx_landing.training import stop_rule
-from mjx_landing.training.config import PRESETS
+from mjx_landing.training.config import PRESETS, TrainConfig
 
 TARGET = PRESETS["default"].target_success  # 0.95
 EPISODES = PRESETS["default"].eval_episodes  # 96 a task
-MARGIN = PRESETS["default"].target_margin  # 0.03
+MARGIN = TrainConfig.target_margin  # 0.03 (the default preset's is 0)
 TASKS = 9
 RUNS = 2000
 
@@ -92,3 +92,25 @@ def test_an_evaluation_is_decided_by_every_pass_or_one_fail():
     assert not stop_rule.decided([P, P, W])  # one task still undecided: go on
     assert not stop_rule.decided([W, W, W])
     assert stop_rule.decided([W, F, P])  # one failed: this evaluation cannot reach it
+
+
+def test_a_streak_counts_passing_evaluations_in_a_row_and_a_failure_starts_it_again():
+    P, F, W = stop_rule.PASS, stop_rule.FAIL, stop_rule.OPEN
+    assert stop_rule.streak([P, P], 0, 1) == (1, True)  # one confirmation: the first pass ends the run
+    assert stop_rule.streak([P, P], 0, 2) == (1, False)
+    assert stop_rule.streak([P, P], 1, 2) == (2, True)
+    assert stop_rule.streak([P, F], 1, 2) == (0, False)
+    assert stop_rule.streak([P, W], 1, 2) == (0, False)  # an undecided task is not a pass
+
+
+def test_two_fresh_passes_at_the_default_margin_hold_a_weak_task_as_no_margin_does_and_pass_a_good_policy():
+    """docs/training.md's comparison: two evaluations in a row, each of its own episodes,
+    at margin 0.03 let a 93 % task through about as rarely as one evaluation at margin 0,
+    and pass a policy at 99 % on all 9 tasks ten times as often."""
+    rng = np.random.default_rng(4)
+    weak = [0.93] + [1.0] * (TASKS - 1)
+    twice = [simulate(weak, rng, margin=0.03)[0] and simulate(weak, rng, margin=0.03)[0] for _ in range(RUNS)]
+    once = stop_rule.false_pass_rate(TARGET, EPISODES, 0.0, 0.93)
+    assert np.mean(twice) <= 2 * once and once == pytest.approx(0.0078, abs=5e-4)
+    good = lambda margin: stop_rule.false_pass_rate(TARGET, EPISODES, margin, 0.99) ** TASKS
+    assert good(0.03) ** 2 == pytest.approx(0.747, abs=5e-3) and good(0.0) == pytest.approx(0.076, abs=5e-3)

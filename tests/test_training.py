@@ -208,6 +208,22 @@ def test_a_run_stopped_at_its_target_trains_on_when_resumed_without_one(tmp_path
     assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 720  # no target: the last learner
 
 
+def test_confirmations_stop_the_run_at_the_last_of_their_passes_in_a_row_across_a_resume(tmp_path):
+    """``--target-confirmations 3``: a target of 0 passes every evaluation, so the run ends
+    with the third, whose policy it keeps; a run cut after two passes keeps its streak."""
+    from compile_cache import CACHE
+
+    rc, out, rows, summary = short_run(tmp_path, "streak", "--target-success", "0", "--target-confirmations", "3",
+                                       "--num-timesteps", "360")
+    assert rc == 0 and summary["target_confirmations"] == 3
+    assert summary["target_reached"] is False and [r["step"] for r in rows] == [0, 180]
+    rc = cli_main(["--resume", str(out), "--num-timesteps", "1440", "--compile-cache", CACHE])
+    summary = json.loads((out / "summary.json").read_text())
+    assert rc == 0 and summary["target_reached"] is True
+    assert summary["steps_to_target"] == 360 and summary["steps"] == 540 and summary["evaluations"] == 3
+    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 360
+
+
 def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):
     rc, out, rows, summary = short_run(tmp_path, "never", "--target-success", "0.5", "--eval-episodes", "8",
                                        "--target-margin", "0.2")

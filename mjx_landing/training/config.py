@@ -136,7 +136,13 @@ class TrainConfig:
     """The stop rule's margin: a training task whose true success is this far under
     --target-success passes an evaluation with probability <= 5 %, one further under less
     often. At 0.95 and 96 episodes, 0.03 needs 93 landings of 96, 0 needs 95 (each task is then
-    at the target or above with 95 % confidence per evaluation, at the cost of more steps)."""
+    at the target or above with 95 % confidence per evaluation, at the cost of more steps;
+    the default preset's, docs/training.md)."""
+    target_confirmations: int = 1
+    """Passing evaluations in a row that end the run: each one after the first draws start
+    poses of its own and judges a newer policy, so a pass by luck in one of a run's many
+    evaluations does not end it (a task at the margin passes C in a row with probability
+    <= 0.05 ** C); the run's policy is the last of them."""
     eval_episodes: int = 96
     """Deterministic evaluation episodes per task (each training task and the unseen one),
     stepped inside the training batch; a new evaluation starts when one ends."""
@@ -222,7 +228,7 @@ def _default() -> TrainConfig:
         ppo=PPOConfig(num_timesteps=50_000_000, discounting=0.99, batch_size=256,
                       num_updates_per_batch=8, learning_rate=1e-3, entropy_cost=3e-3,
                       initial_action_std=0.8, initial_action_mean=(0.0, 0.0, -0.5)),
-        target_success=0.95, eval_episodes_per_row=1,
+        target_success=0.95, target_margin=0.0, eval_episodes_per_row=1,
     )
 
 
@@ -246,9 +252,10 @@ def _robust() -> TrainConfig:
         command_change_prob=0.5, ground_effect_scale=(0.5, 1.5), drag_scale=(0.5, 2.0),
         motor_tau_scale=(0.5, 4.0),
     )
-    # Judged under the conditions it trains for, to the robust suite's bar of 90 %.
+    # Judged under the conditions it trains for, to the robust suite's bar of 90 %, at the
+    # margin its runs were measured with (TrainConfig's, not the default preset's 0).
     return dataclasses.replace(default, env=env, eval_conditions="training",
-                               target_success=0.9)
+                               target_success=0.9, target_margin=TrainConfig.target_margin)
 
 
 PRESETS = {

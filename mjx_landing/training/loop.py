@@ -24,10 +24,10 @@ from mjx_landing import files, runtime
 from mjx_landing.policy import export
 from mjx_landing.task import scores
 from mjx_landing.training import checkpoints, hosts, ppo, prepare, progress, run_folder, stop_request, stop_rule
-from mjx_landing.training.config import ConfigError, TrainConfig, num_eval_envs
+from mjx_landing.training.config import ConfigError, TrainConfig
 from mjx_landing.training.prepare import HostLedger, Setup
 from mjx_landing.training.report import write_report as write_report_png
-from mjx_landing.training.validation import check, device_count
+from mjx_landing.training.validation import check, refuse_lapack_hazard
 
 
 class NonFiniteError(Exception):
@@ -91,7 +91,9 @@ class Trainer:
             self.writer.close()
 
     def begin_evaluation(self) -> None:
-        self.state = self._call("begin_evaluation", self.s.programs.begin_evaluation, self.state)
+        """The next snapshot's evaluation; a confirming one (passes in a row) draws its own episodes."""
+        draw = np.int32(self.ledger.passes)
+        self.state = self._call("begin_evaluation", self.s.programs.begin_evaluation, self.state, draw)
         self.ledger.eval_step, self.ledger.eval_began_s = self.ledger.step, self.progress.elapsed()
 
     def save_policy(self, params, step: int) -> None:
@@ -167,9 +169,11 @@ class Trainer:
         self.save_policy(ppo.first_replica(self.state.evaluation.policy), ledger.eval_step)
         self.progress.evaluation(ledger.step, ledger.eval_step, row, seconds)  # once its policy is on disk
         ledger.evaluations += 1
-        if verdicts is not None and np.all(verdicts == stop_rule.PASS):
-            ledger.target_step, ledger.target_s = ledger.eval_step, self.progress.elapsed()
-            return True
+        if verdicts is not None:
+            ledger.passes, reached = stop_rule.streak(verdicts, ledger.passes, cfg.target_confirmations)
+            if reached:
+                ledger.target_step, ledger.target_s = ledger.eval_step, self.progress.elapsed()
+                return True
         self.begin_evaluation()
         return False
 
@@ -207,6 +211,7 @@ def summary(trainer: Trainer, started: float, stopped_by: int | None) -> dict:
     eval_share = s.num_eval_envs / (cfg.ppo.num_envs + s.num_eval_envs)
     return {
         "target_success": cfg.target_success, "target_margin": cfg.target_margin,
+        "target_confirmations": cfg.target_confirmations,
         "target_reached": ledger.target_step is not None,
         "time_to_target_s": None if ledger.target_s is None else round(ledger.target_s, 2),
         "steps_to_target": ledger.target_step,
@@ -249,30 +254,12 @@ def finish(trainer: Trainer, started: float, stopped_by: int | None) -> dict:
     return result
 
 
-CPU_SAFE_FLAGS = ("--num-envs 48 --batch-size 48 --num-minibatches 4 --eval-episodes 36 "
-                  "--eval-episodes-per-row 4")
-"""Flags that keep the default preset's training and evaluation batch within
-runtime.LAPACK_SAFE_BATCH on one device (48 + 9 rows x 10 tasks = 138 environments), with
-enough evaluation episodes for its --target-success, and a training step of 3 840 env steps
-(the default batch over 48 environments would take 327 680: minutes per progress line on a CPU)."""
-
-
-def refuse_lapack_hazard(cfg: TrainConfig) -> None:
-    """ConfigError, before anything compiles, when the batch per device would risk jax
-    0.10's CPU LAPACK deadlock (training cannot split its batch as evaluation does)."""
-    n_dev = device_count(cfg, jax.local_device_count(), jax.process_count())
-    per_device = (cfg.ppo.num_envs + num_eval_envs(cfg)) // n_dev
-    refusal = runtime.cpu_lapack_refusal(per_device, jax.default_backend(),
-                                         f"mjx-landing-train {CPU_SAFE_FLAGS} (or --preset smoke)")
-    if refusal:
-        raise ConfigError(refusal)
-
-
 def announce(s: Setup, say) -> None:
     cfg = s.cfg
     target = ""
     if cfg.target_success is not None:
-        target = "; " + stop_rule.describe(cfg.target_success, cfg.eval_episodes, cfg.target_margin)
+        target = "; " + stop_rule.describe(cfg.target_success, cfg.eval_episodes, cfg.target_margin,
+                                           cfg.target_confirmations)
     say(f"training on {s.devices} {jax.default_backend()} device(s), {cfg.ppo.num_envs} envs + "
         f"{s.num_eval_envs} evaluation envs ({cfg.eval_episodes} per task, {cfg.eval_conditions} conditions), "
         f"up to {cfg.ppo.num_timesteps:,} steps{target}")
@@ -355,8 +342,9 @@ def train(cfg: TrainConfig, stream=None, started: float | None = None, latest: b
     hosts.initialize(cfg)  # before anything starts a JAX backend
     if stop is not None and jax.process_count() > 1:  # processes stop together, after a step:
         stop.stepping = True  # one ending at once would leave the others in a collective
-    check(cfg, jax.local_device_count(), jax.process_count(), jax.default_backend())
-    refuse_lapack_hazard(cfg)
+    local, processes, backend = jax.local_device_count(), jax.process_count(), jax.default_backend()
+    check(cfg, local, processes, backend)
+    refuse_lapack_hazard(cfg, local, processes, backend)
     lead = hosts.is_lead()
     run_dir, lock = _take_folder(cfg, lead, latest)
     if not lead:

@@ -17,7 +17,9 @@ episodes and short episodes are not favoured; a row stops counting once its quot
 ended. Every evaluation starts from the same keys: successive snapshots meet the same
 start poses and draws. The step reports each task's landings and episodes still to end,
 from which the host (``stop_rule``) decides when the evaluation is over;
-``begin_evaluation`` then takes the next snapshot.
+``begin_evaluation`` then takes the next snapshot. A confirming evaluation
+(``stop_rule.streak``) draws its start poses from that key folded with its place in the
+streak, so that the newer snapshot is not judged on the episodes the one before it passed.
 
 ``LoopState`` holds everything a run needs to continue exactly: parameters, Adam state,
 observation normaliser, every environment's state, the evaluation in flight and the PRNG
@@ -121,7 +123,7 @@ class Programs(NamedTuple):
 
     init: Callable  # (local keys (D, 2), global key (2,)) -> LoopState
     step: runtime.CompiledOnce  # (LoopState, Hyper, stop requests (D,) bool) -> (LoopState, StepReport)
-    begin_evaluation: runtime.CompiledOnce  # LoopState -> LoopState
+    begin_evaluation: runtime.CompiledOnce  # (LoopState, draw () int32: 0 the usual episodes) -> LoopState
     networks: ppo_networks.PPONetworks
 
 
@@ -193,7 +195,7 @@ def make_programs(env, eval_env, p: PPOConfig, *, num_envs: int, num_eval_envs: 
         step=runtime.CompiledOnce(
             jax.pmap(stages.training_step, axis_name=AXIS, in_axes=(0, None, 0), donate_argnums=0)),
         begin_evaluation=runtime.CompiledOnce(
-            jax.pmap(stages.begin_evaluation, axis_name=AXIS, donate_argnums=0)),
+            jax.pmap(stages.begin_evaluation, axis_name=AXIS, in_axes=(0, None), donate_argnums=0)),
         networks=stages.nets,
     )
 
@@ -216,9 +218,12 @@ class _Stages:
             self.optimizer = optax.chain(optax.clip_by_global_norm(p.max_grad_norm), self.optimizer)
 
     # --- The evaluation ------------------------------------------------------------------
-    def new_evaluation(self, learner: Learner, key) -> tuple[object, Evaluation]:
+    def new_evaluation(self, learner: Learner, key, draw=0) -> tuple[object, Evaluation]:
+        """The evaluation's first states and its record; ``draw`` 0 starts the episodes that
+        every evaluation starts from ``key``, another its own ones."""
         e, k = self.e, self.num_eval_tasks
-        states = self.eval_env.reset(jax.random.split(key, e))
+        starts = jnp.where(draw == 0, key, jax.random.fold_in(key, draw))  # (2,) uint32
+        states = self.eval_env.reset(jax.random.split(starts, e))
         row = wrappers.batch_offset(e) + jnp.arange(e)  # (E,) global row index
         evaluation = Evaluation(  # tasks as the balanced reset assigned them
             policy=(learner.normalizer, learner.params.policy),
@@ -352,8 +357,8 @@ class _Stages:
         states = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), train_states, eval_states)
         return runtime.strip_weak_types(LoopState(learner, states, evaluation, key))
 
-    def begin_evaluation(self, state: LoopState) -> LoopState:
-        eval_states, evaluation = self.new_evaluation(state.learner, state.evaluation.key)
+    def begin_evaluation(self, state: LoopState, draw) -> LoopState:
+        eval_states, evaluation = self.new_evaluation(state.learner, state.evaluation.key, draw)
         return runtime.strip_weak_types(
             state.replace(env=_put_rows(state.env, self.n, eval_states), evaluation=evaluation))
 

@@ -38,6 +38,7 @@ class HostLedger:
     eval_began_s: float = 0.0  # the run's elapsed time when that evaluation began
     target_step: int | None = None  # env steps of the policy that reached the target
     target_s: float | None = None  # the run's elapsed time when that was seen
+    passes: int = 0  # passing evaluations in a row, the last one's included (stop_rule.streak)
     processes: int = 0  # processes of the run (0: not recorded)
     devices: int = 0  # devices of the run, over all processes (0: not recorded)
 
@@ -178,6 +179,8 @@ def start(s: Setup, run_dir: pathlib.Path, say, resumed) -> tuple[ppo.LoopState,
         return s.programs.init(*keys), HostLedger(processes=jax.process_count(), devices=s.devices), True
     saved, meta, path = resumed
     ledger = HostLedger(**meta["book"])
+    if ledger.target_step is not None:  # a run that ended at its target starts a new streak
+        ledger.passes = 0
     if jax.process_count() > 1:
         state = s.programs.init(*keys).replace(learner=ppo.to_devices(saved.learner))
         what = "learner restored, environments drawn afresh (several hosts)"

@@ -30,7 +30,7 @@ WALL_PARTS = (("compile_s", "compile", "tab:purple"), ("train_s", "training", "t
               ("eval_s", "evaluation", "tab:cyan"), ("checkpoint_s", "checkpoints", "tab:olive"))
 """summary.json's seconds, in the order the bar shows them (its label, its colour)."""
 DPI = 110  # 1540 x 990 pixels
-COMPARED = ("env", "ppo", "target_success", "target_margin", "eval_episodes")
+COMPARED = ("env", "ppo", "target_success", "target_margin", "target_confirmations", "eval_episodes")
 """The config.json sections that make a preset (the rest says where and how a run ran)."""
 
 

@@ -17,6 +17,13 @@ its episodes still to end cannot reach ``needed``. An evaluation ends as soon as
 outcome is certain (``decided``): every training task has passed, or one has failed, and
 the run's next snapshot needs no more of this one. The unseen task is scored on the
 episodes it ended by then and never waited on.
+
+Each evaluation is a new chance for a policy just under the target to pass by luck, and a
+run evaluates dozens of snapshots. ``--target-confirmations C`` asks for C passing
+evaluations in a row (``streak``): the first on the evaluation's usual episodes, each
+further one on start poses of its own (``ppo.begin_evaluation``'s ``draw``), of the
+snapshot taken when it began. A task the margin under the target then passes C
+independent evaluations with probability <= FALSE_PASS ** C.
 """
 
 import numpy as np
@@ -75,9 +82,18 @@ def decided(verdicts) -> bool:
     return bool(np.all(verdicts == PASS) or np.any(verdicts == FAIL))
 
 
-def describe(target: float, episodes: int, margin: float) -> str:
+def streak(verdicts, passes: int, confirmations: int) -> tuple[int, bool]:
+    """After a finished evaluation with ``verdicts`` (T,), following ``passes`` passing
+    evaluations in a row: (passing evaluations in a row now, whether the run has reached
+    its target: ``confirmations`` of them)."""
+    passes = passes + 1 if np.all(np.asarray(verdicts) == PASS) else 0
+    return passes, passes >= confirmations
+
+
+def describe(target: float, episodes: int, margin: float, confirmations: int = 1) -> str:
     """The rule in words, for the run's first line."""
     needed = landings_needed(target, episodes, margin)
+    times = "" if confirmations == 1 else f" in {confirmations} evaluations in a row"
     return (f"stopping once every training task lands >= {needed} of its {episodes} evaluation "
-            f"episodes (target {100 * target:g} %; a task at {100 * max(target - margin, 0):g} % "
+            f"episodes{times} (target {100 * target:g} %; a task at {100 * max(target - margin, 0):g} % "
             f"passes an evaluation with probability <= {100 * FALSE_PASS:g} %)")

@@ -4,6 +4,7 @@
 import math
 
 from mjx_landing import constants as C
+from mjx_landing import runtime
 from mjx_landing.policy.inference import ACTIVATIONS
 from mjx_landing.task.config import check_ranges
 from mjx_landing.training import stop_rule
@@ -117,6 +118,8 @@ def _check_run_settings(cfg: TrainConfig) -> None:
         raise ConfigError(f"--target-success must be a fraction in [0, 1], got {cfg.target_success}")
     if not (_finite(cfg.target_margin) and 0 <= cfg.target_margin < 1):
         raise ConfigError(f"--target-margin must be a fraction in [0, 1), got {cfg.target_margin}")
+    if not (isinstance(cfg.target_confirmations, int) and cfg.target_confirmations >= 1):
+        raise ConfigError(f"--target-confirmations must be a whole number >= 1, got {cfg.target_confirmations}")
     target, margin = cfg.target_success, cfg.target_margin
     if target is not None and stop_rule.landings_needed(target, cfg.eval_episodes, margin) is None:
         fewest = stop_rule.fewest_episodes(target, margin)
@@ -185,3 +188,22 @@ def per_process_devices(cfg: TrainConfig, local_devices: int) -> int:
 def device_count(cfg: TrainConfig, local_devices: int, processes: int) -> int:
     """Devices the run trains on, over all processes."""
     return per_process_devices(cfg, local_devices) * processes
+
+
+CPU_SAFE_FLAGS = ("--num-envs 48 --batch-size 48 --num-minibatches 4 --eval-episodes 36 "
+                  "--eval-episodes-per-row 4 --target-margin 0.03")
+"""Flags that keep the default preset's training and evaluation batch within
+runtime.LAPACK_SAFE_BATCH on one device (48 + 9 rows x 10 tasks = 138 environments), with
+enough evaluation episodes for its --target-success at a margin of 0.03 (without one, 95 %
+needs 59 episodes a task), and a training step of 3 840 env steps
+(the default batch over 48 environments would take 327 680: minutes per progress line on a CPU)."""
+
+
+def refuse_lapack_hazard(cfg: TrainConfig, local_devices: int, processes: int, backend: str) -> None:
+    """ConfigError, before anything compiles, when the batch per device would risk jax
+    0.10's CPU LAPACK deadlock (training cannot split its batch as evaluation does)."""
+    per_device = (cfg.ppo.num_envs + num_eval_envs(cfg)) // device_count(cfg, local_devices, processes)
+    refusal = runtime.cpu_lapack_refusal(per_device, backend,
+                                         f"mjx-landing-train {CPU_SAFE_FLAGS} (or --preset smoke)")
+    if refusal:
+        raise ConfigError(refusal)
