@@ -217,6 +217,8 @@ def test_confirmations_stop_the_run_at_the_last_of_their_passes_in_a_row_across_
                                        "--num-timesteps", "360")
     assert rc == 0 and summary["target_confirmations"] == 3
     assert summary["target_reached"] is False and [r["step"] for r in rows] == [0, 180]
+    assert [r["eval/passes_in_row"] for r in rows] == [1, 2] and rows[0]["eval/confirmations"] == 3
+    assert "target met on 9/9 tasks (2 of 3 evaluations in a row)" in (out / "train.log").read_text()
     rc = cli_main(["--resume", str(out), "--num-timesteps", "1440", "--compile-cache", CACHE])
     summary = json.loads((out / "summary.json").read_text())
     assert rc == 0 and summary["target_reached"] is True

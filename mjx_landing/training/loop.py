@@ -151,11 +151,14 @@ class Trainer:
         True if it reached the target. Then the next evaluation begins (unless the target
         ends the run)."""
         ledger, cfg = self.ledger, self.s.cfg
-        row = scores.evaluation_scores(step_report.evaluation, len(cfg.env.tasks))
+        row, reached = scores.evaluation_scores(step_report.evaluation, len(cfg.env.tasks)), False
         if verdicts is not None:
+            ledger.passes, reached = stop_rule.streak(verdicts, ledger.passes, cfg.target_confirmations)
             row.update({f"eval/task{i}/verdict": float(v) for i, v in enumerate(verdicts)})
             row["eval/tasks_passed"] = float(np.sum(verdicts == stop_rule.PASS))
             row["eval/landings_needed"] = float(self.s.landings_needed)
+            row["eval/passes_in_row"] = float(ledger.passes)
+            row["eval/confirmations"] = float(cfg.target_confirmations)
         seconds = self.progress.elapsed() - ledger.eval_began_s
         row.update({"eval/seconds": seconds, "eval/seen_at_step": ledger.step,
                     "training/sps": self.trained / self.train_s if self.train_s else 0.0,
@@ -169,11 +172,9 @@ class Trainer:
         self.save_policy(ppo.first_replica(self.state.evaluation.policy), ledger.eval_step)
         self.progress.evaluation(ledger.step, ledger.eval_step, row, seconds)  # once its policy is on disk
         ledger.evaluations += 1
-        if verdicts is not None:
-            ledger.passes, reached = stop_rule.streak(verdicts, ledger.passes, cfg.target_confirmations)
-            if reached:
-                ledger.target_step, ledger.target_s = ledger.eval_step, self.progress.elapsed()
-                return True
+        if reached:
+            ledger.target_step, ledger.target_s = ledger.eval_step, self.progress.elapsed()
+            return True
         self.begin_evaluation()
         return False
 

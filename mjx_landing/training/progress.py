@@ -140,7 +140,10 @@ class Progress:
         now = time.time()
         passed = ""
         if "eval/tasks_passed" in row:
-            passed = f"target met on {row['eval/tasks_passed']:.0f}/{row['eval/tasks']:.0f} tasks, "
+            streak = ""
+            if row.get("eval/confirmations", 1) > 1:
+                streak = f" ({row['eval/passes_in_row']:.0f} of {row['eval/confirmations']:.0f} evaluations in a row)"
+            passed = f"target met on {row['eval/tasks_passed']:.0f}/{row['eval/tasks']:.0f} tasks{streak}, "
         self.say(f"{self._head(step, now)} | eval of step {policy_step:,}: {passed}success "
                  f"{100 * row['eval/episode_landed']:.1f}% (worst task {100 * row['eval/worst_task_landed']:.1f}%, "
                  f"unseen {100 * row['eval/unseen/landed']:.1f}% of {row['eval/unseen/episodes']:.0f}), "
