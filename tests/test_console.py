@@ -20,7 +20,7 @@ from mjx_landing.cli import bench as bench_cli
 from mjx_landing.cli import train as train_cli
 from mjx_landing.policy import inference
 from mjx_landing.sim import scene
-from mjx_landing.training import loop, validation
+from mjx_landing.training import validation
 from mjx_landing.training.config import PRESETS, Activation, ConfigError, num_eval_envs
 
 ON_JAX_0_10_CPU = jax.default_backend() == "cpu" and jax.__version__.startswith("0.10.")

@@ -103,7 +103,7 @@ def test_a_streak_counts_passing_evaluations_in_a_row_and_a_failure_starts_it_ag
     assert stop_rule.streak([P, W], 1, 2) == (0, False)  # an undecided task is not a pass
 
 
-def test_two_fresh_passes_at_the_default_margin_hold_a_weak_task_as_no_margin_does_and_pass_a_good_policy():
+def test_two_fresh_passes_at_margin_0_03_hold_a_weak_task_as_no_margin_does_and_pass_a_good_policy():
     """docs/training.md's comparison: two evaluations in a row, each of its own episodes,
     at margin 0.03 let a 93 % task through about as rarely as one evaluation at margin 0,
     and pass a policy at 99 % on all 9 tasks ten times as often."""
