@@ -27,7 +27,7 @@ from mjx_landing.training import checkpoints, hosts, ppo, prepare, progress, run
 from mjx_landing.training.config import ConfigError, TrainConfig
 from mjx_landing.training.prepare import HostLedger, Setup
 from mjx_landing.training.report import write_report as write_report_png
-from mjx_landing.training.validation import check, refuse_lapack_hazard
+from mjx_landing.training.validation import check
 
 
 class NonFiniteError(Exception):
@@ -343,9 +343,7 @@ def train(cfg: TrainConfig, stream=None, started: float | None = None, latest: b
     hosts.initialize(cfg)  # before anything starts a JAX backend
     if stop is not None and jax.process_count() > 1:  # processes stop together, after a step:
         stop.stepping = True  # one ending at once would leave the others in a collective
-    local, processes, backend = jax.local_device_count(), jax.process_count(), jax.default_backend()
-    check(cfg, local, processes, backend)
-    refuse_lapack_hazard(cfg, local, processes, backend)
+    check(cfg, jax.local_device_count(), jax.process_count(), jax.default_backend())
     lead = hosts.is_lead()
     run_dir, lock = _take_folder(cfg, lead, latest)
     if not lead:

@@ -172,12 +172,14 @@ def _check_devices(cfg: TrainConfig, local_devices: int, processes: int, backend
 
 
 def check(cfg: TrainConfig, local_devices: int, processes: int, backend: str) -> None:
-    """ConfigError for settings the trainer would reject with an assertion or worse.
+    """ConfigError for settings the trainer would reject with an assertion or worse (a batch
+    that would deadlock jax 0.10's CPU LAPACK among them).
 
     ``local_devices``: devices this process sees; ``processes``: processes in the run.
     """
     check_settings(cfg)
     _check_devices(cfg, local_devices, processes, backend)
+    refuse_lapack_hazard(cfg, local_devices, processes, backend)
 
 
 def per_process_devices(cfg: TrainConfig, local_devices: int) -> int:
