@@ -1,7 +1,8 @@
 """The PPO stages of ``mjx_landing.training.ppo`` on an environment without physics (toy_env): the
 evaluation rides in the training batch, counts each episode once at the step it ends,
 runs each row's quota of episodes back to back, ends as soon as its last episode does, and
-a new one starts from a fresh snapshot with the same start keys (a confirming one with its own)."""
+a new one starts from a fresh snapshot with the same start keys (a confirming one judges the
+snapshot before it again, with start keys of its own)."""
 
 import collections
 import dataclasses
@@ -62,12 +63,15 @@ def test_an_evaluation_counts_each_episode_once_and_ends_with_its_last(programs)
     assert [r.episodes["landed"] for r in (one, two, three)] == [0, 4, 4]
 
     snapshot = ppo.first_replica(state.evaluation.policy)
+    same = lambda x, y: all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=True))
+    # A confirming evaluation (draw > 0: a place in the streak) judges the snapshot once more.
+    state = programs.begin_evaluation(state, np.int32(1))
+    assert same(ppo.first_replica(state.evaluation.policy), snapshot)
     state = programs.begin_evaluation(state, np.int32(0))
     learner = ppo.first_replica(state.learner)
     fresh = ppo.first_replica(state.evaluation.policy)
-    for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves((learner.normalizer, learner.params.policy))):
-        np.testing.assert_array_equal(a, b)  # the new snapshot is the learner of now
-    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(snapshot), jax.tree.leaves(fresh)))
+    assert same(fresh, (learner.normalizer, learner.params.policy))  # the new snapshot is the learner of now
+    assert not same(snapshot, fresh)
     _, (again,) = stepped(programs, state, 1)
     assert again.evaluation_running == 2 and list(again.evaluation["episodes"]) == [2, 2, 0]
 

@@ -17,12 +17,13 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 from first_actions import first_actions
 
+from mjx_landing import runtime
 from mjx_landing.cli import train as train_cli
 from mjx_landing.evaluation import rollout
 from mjx_landing.policy import export, inference, jax_policy
 from mjx_landing.task import env as landing_env
 from mjx_landing.task import scores
-from mjx_landing.training import ppo, prepare
+from mjx_landing.training import ppo, prepare, report
 from mjx_landing.training.config import PRESETS
 
 # One xdist worker runs every module that reads the suite's smoke training run.
@@ -208,22 +209,28 @@ def test_a_run_stopped_at_its_target_trains_on_when_resumed_without_one(tmp_path
     assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 720  # no target: the last learner
 
 
-def test_confirmations_stop_the_run_at_the_last_of_their_passes_in_a_row_across_a_resume(tmp_path):
-    """``--target-confirmations 3``: a target of 0 passes every evaluation, so the run ends
-    with the third, whose policy it keeps; a run cut after two passes keeps its streak."""
+def test_confirmations_judge_one_policy_until_their_count_across_a_resume(tmp_path):
+    """``--target-confirmations 3``: a target of 0 passes every evaluation, so the first
+    snapshot (step 0) is judged twice more while training goes on, and the run ends with
+    its third pass, keeping that snapshot; a run cut after two passes keeps its streak."""
     from compile_cache import CACHE
 
     rc, out, rows, summary = short_run(tmp_path, "streak", "--target-success", "0", "--target-confirmations", "3",
                                        "--num-timesteps", "360")
     assert rc == 0 and summary["target_confirmations"] == 3
-    assert summary["target_reached"] is False and [r["step"] for r in rows] == [0, 180]
+    assert summary["target_reached"] is False and [r["step"] for r in rows] == [0, 0]
+    assert [r["eval/seen_at_step"] for r in rows] == [180, 360]
     assert [r["eval/passes_in_row"] for r in rows] == [1, 2] and rows[0]["eval/confirmations"] == 3
-    assert "target met on 9/9 tasks (2 of 3 evaluations in a row)" in (out / "train.log").read_text()
+    assert "eval of step 0: target met on 9/9 tasks (2 of 3 evaluations in a row)" in (out / "train.log").read_text()
+    fig = report.figure(report.read(out))  # its evaluations share a step: their bars keep a width
+    bars = [p for ax in fig.axes if ax.get_label() == "endings" for p in ax.patches]
+    assert bars and all(p.get_width() > 0 for p in bars)
+    runtime.pyplot().close(fig)
     rc = cli_main(["--resume", str(out), "--num-timesteps", "1440", "--compile-cache", CACHE])
     summary = json.loads((out / "summary.json").read_text())
     assert rc == 0 and summary["target_reached"] is True
-    assert summary["steps_to_target"] == 360 and summary["steps"] == 540 and summary["evaluations"] == 3
-    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 360
+    assert summary["steps_to_target"] == 0 and summary["steps"] == 540 and summary["evaluations"] == 3
+    assert inference.load_policy(out / "policy.npz").metadata["env_steps"] == 0
 
 
 def test_an_unreachable_target_runs_to_the_end_and_says_so(tmp_path):

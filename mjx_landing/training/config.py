@@ -139,10 +139,11 @@ class TrainConfig:
     at the target or above with 95 % confidence per evaluation, at the cost of more steps;
     the default preset's, docs/training.md)."""
     target_confirmations: int = 1
-    """Passing evaluations in a row that end the run: each one after the first draws start
-    poses of its own and judges a newer policy, so a pass by luck in one of a run's many
-    evaluations does not end it (a task at the margin passes C in a row with probability
-    <= 0.05 ** C); the run's policy is the last of them."""
+    """Passing evaluations of one policy that end the run: after a pass, the same snapshot
+    is judged again on start poses of its own until C have passed (a failure sends the
+    next evaluation to the newest snapshot), so a pass by luck in one of a run's many
+    evaluations does not end it: a task at the margin passes C with probability
+    <= 0.05 ** C. The run's policy is that snapshot."""
     eval_episodes: int = 96
     """Deterministic evaluation episodes per task (each training task and the unseen one),
     stepped inside the training batch; a new evaluation starts when one ends."""

@@ -91,10 +91,13 @@ class Trainer:
             self.writer.close()
 
     def begin_evaluation(self) -> None:
-        """The next snapshot's evaluation; a confirming one (passes in a row) draws its own episodes."""
+        """The next snapshot's evaluation, or after a pass short of the confirmations asked
+        (``ledger.passes``), that snapshot's again on episodes of its own."""
         draw = np.int32(self.ledger.passes)
         self.state = self._call("begin_evaluation", self.s.programs.begin_evaluation, self.state, draw)
-        self.ledger.eval_step, self.ledger.eval_began_s = self.ledger.step, self.progress.elapsed()
+        if not draw:
+            self.ledger.eval_step = self.ledger.step
+        self.ledger.eval_began_s = self.progress.elapsed()
 
     def save_policy(self, params, step: int) -> None:
         if self.s.lead:

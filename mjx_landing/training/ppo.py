@@ -18,8 +18,9 @@ ended. Every evaluation starts from the same keys: successive snapshots meet the
 start poses and draws. The step reports each task's landings and episodes still to end,
 from which the host (``stop_rule``) decides when the evaluation is over;
 ``begin_evaluation`` then takes the next snapshot. A confirming evaluation
-(``stop_rule.streak``) draws its start poses from that key folded with its place in the
-streak, so that the newer snapshot is not judged on the episodes the one before it passed.
+(``stop_rule.streak``) judges the snapshot that just passed once more, on start poses
+drawn from that key folded with its place in the streak: the policy a run stops with has
+passed each of its C evaluations on episodes of their own.
 
 ``LoopState`` holds everything a run needs to continue exactly: parameters, Adam state,
 observation normaliser, every environment's state, the evaluation in flight and the PRNG
@@ -218,15 +219,16 @@ class _Stages:
             self.optimizer = optax.chain(optax.clip_by_global_norm(p.max_grad_norm), self.optimizer)
 
     # --- The evaluation ------------------------------------------------------------------
-    def new_evaluation(self, learner: Learner, key, draw=0) -> tuple[object, Evaluation]:
-        """The evaluation's first states and its record; ``draw`` 0 starts the episodes that
-        every evaluation starts from ``key``, another its own ones."""
+    def new_evaluation(self, policy, key, draw=0) -> tuple[object, Evaluation]:
+        """The first states and the record of an evaluation of ``policy`` (normaliser,
+        policy parameters); ``draw`` 0 starts the episodes that every evaluation starts
+        from ``key``, another its own ones."""
         e, k = self.e, self.num_eval_tasks
         starts = jnp.where(draw == 0, key, jax.random.fold_in(key, draw))  # (2,) uint32
         states = self.eval_env.reset(jax.random.split(starts, e))
         row = wrappers.batch_offset(e) + jnp.arange(e)  # (E,) global row index
         evaluation = Evaluation(  # tasks as the balanced reset assigned them
-            policy=(learner.normalizer, learner.params.policy),
+            policy=policy,
             key=key,
             task=wrappers.balanced_task_indices(e, k, row[0]).astype(jnp.int32),
             quota=eval_quota(row, k, self.rows_per_task, self.eval_episodes).astype(jnp.int32),
@@ -353,12 +355,17 @@ class _Stages:
         learner = Learner(params, self.optimizer.init(params), running_statistics.init_state(obs_spec))
         key_env, key_eval, key = jax.random.split(local_key, 3)
         train_states = env.reset(jax.random.split(key_env, self.n))
-        eval_states, evaluation = self.new_evaluation(learner, key_eval)
+        eval_states, evaluation = self.new_evaluation((learner.normalizer, params.policy), key_eval)
         states = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), train_states, eval_states)
         return runtime.strip_weak_types(LoopState(learner, states, evaluation, key))
 
     def begin_evaluation(self, state: LoopState, draw) -> LoopState:
-        eval_states, evaluation = self.new_evaluation(state.learner, state.evaluation.key, draw)
+        """The next evaluation: of the learner's snapshot now (``draw`` 0), or a confirmation
+        of the snapshot just judged (``draw`` > 0, its place in the streak)."""
+        learner = state.learner
+        policy = jax.tree.map(lambda judged, now: jnp.where(draw > 0, judged, now),
+                              state.evaluation.policy, (learner.normalizer, learner.params.policy))
+        eval_states, evaluation = self.new_evaluation(policy, state.evaluation.key, draw)
         return runtime.strip_weak_types(
             state.replace(env=_put_rows(state.env, self.n, eval_states), evaluation=evaluation))
 

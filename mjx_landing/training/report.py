@@ -224,7 +224,8 @@ def draw_endings(ax, run: RunRecord, x, xlabel) -> None:
     scale = episodes if episodes is not None else 100.0
     shares = [(e, _series(run, f"eval/episode_{e.name}")) for e in endings.ENDINGS]
     shares = [(e, np.nan_to_num(v) * scale) for e, v in shares if v is not None]
-    width = 0.8 * (np.min(np.diff(x)) if len(x) > 1 else 1.0)
+    apart = np.diff(np.unique(x))  # a confirming evaluation shares its policy's step
+    width = 0.8 * (np.min(apart) if apart.size else 1.0)
     bottom = np.zeros(len(x))
     for e, counts in shares:
         ax.bar(x, counts, width, bottom=bottom, color=e.colour, label=e.name.replace("_", " "),

@@ -20,10 +20,10 @@ episodes it ended by then and never waited on.
 
 Each evaluation is a new chance for a policy just under the target to pass by luck, and a
 run evaluates dozens of snapshots. ``--target-confirmations C`` asks for C passing
-evaluations in a row (``streak``): the first on the evaluation's usual episodes, each
-further one on start poses of its own (``ppo.begin_evaluation``'s ``draw``), of the
-snapshot taken when it began. A task the margin under the target then passes C
-independent evaluations with probability <= FALSE_PASS ** C.
+evaluations in a row of one snapshot (``streak``): the first on the evaluation's usual
+episodes, each further one on start poses of its own (``ppo.begin_evaluation``'s
+``draw``). A task the margin under the target then passes C independent evaluations with
+probability <= FALSE_PASS ** C.
 """
 
 import numpy as np
