@@ -2,7 +2,7 @@
 evaluation rides in the training batch, counts each episode once at the step it ends,
 runs each row's quota of episodes back to back, ends as soon as its last episode does, and
 a new one starts from a fresh snapshot with the same start keys (a confirming one judges the
-snapshot before it again, with start keys of its own)."""
+same snapshot again, with start keys of its own)."""
 
 import collections
 import dataclasses
