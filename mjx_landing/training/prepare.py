@@ -179,10 +179,11 @@ def start(s: Setup, run_dir: pathlib.Path, say, resumed) -> tuple[ppo.LoopState,
         return s.programs.init(*keys), HostLedger(processes=jax.process_count(), devices=s.devices), True
     saved, meta, path = resumed
     ledger = HostLedger(**meta["book"])
-    if ledger.target_step is not None:  # a run that ended at its target starts a new streak
+    if ledger.target_step is not None or jax.process_count() > 1:
+        # A run that ended at its target starts a new streak, and several hosts do not
+        # restore the snapshot a streak confirms.
         ledger.passes = 0
     if jax.process_count() > 1:
-        ledger.passes = 0  # the snapshot a streak confirms is not restored
         state = s.programs.init(*keys).replace(learner=ppo.to_devices(saved.learner))
         what = "learner restored, environments drawn afresh (several hosts)"
         begin = True  # nothing of an evaluation in flight was restored
